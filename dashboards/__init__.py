@@ -1,0 +1,1 @@
+"""Rerun views: live dashboard, MCAP replay into Rerun, incident reports."""
