@@ -1,0 +1,322 @@
+from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class ChannelFault(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    CHANNEL_FAULT_NONE: _ClassVar[ChannelFault]
+    CHANNEL_FAULT_OUT_OF_RANGE: _ClassVar[ChannelFault]
+    CHANNEL_FAULT_STUCK: _ClassVar[ChannelFault]
+    CHANNEL_FAULT_NAN: _ClassVar[ChannelFault]
+    CHANNEL_FAULT_DROPOUT: _ClassVar[ChannelFault]
+
+class ContactState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    CONTACT_STATE_UNKNOWN: _ClassVar[ContactState]
+    CONTACT_STATE_FREE: _ClassVar[ContactState]
+    CONTACT_STATE_TRANSIENT: _ClassVar[ContactState]
+    CONTACT_STATE_PERSISTENT: _ClassVar[ContactState]
+
+class EventKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    EVENT_KIND_UNSPECIFIED: _ClassVar[EventKind]
+    EVENT_KIND_CONTACT_START: _ClassVar[EventKind]
+    EVENT_KIND_CONTACT_END: _ClassVar[EventKind]
+    EVENT_KIND_PERSISTENT_CONTACT_ALARM: _ClassVar[EventKind]
+    EVENT_KIND_RELEVITATION_START: _ClassVar[EventKind]
+    EVENT_KIND_RELEVITATION_END: _ClassVar[EventKind]
+    EVENT_KIND_SENSOR_FAULT: _ClassVar[EventKind]
+    EVENT_KIND_SEQUENCE_GAP: _ClassVar[EventKind]
+    EVENT_KIND_COMMAND_REJECTED: _ClassVar[EventKind]
+    EVENT_KIND_SHOCK: _ClassVar[EventKind]
+    EVENT_KIND_RELEVITATION_FAILED: _ClassVar[EventKind]
+    EVENT_KIND_SERVICE_STARTED: _ClassVar[EventKind]
+    EVENT_KIND_SERVICE_STOPPED: _ClassVar[EventKind]
+
+class Severity(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SEVERITY_UNSPECIFIED: _ClassVar[Severity]
+    SEVERITY_DEBUG: _ClassVar[Severity]
+    SEVERITY_INFO: _ClassVar[Severity]
+    SEVERITY_WARNING: _ClassVar[Severity]
+    SEVERITY_ERROR: _ClassVar[Severity]
+    SEVERITY_CRITICAL: _ClassVar[Severity]
+
+class ServiceState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SERVICE_STATE_UNSPECIFIED: _ClassVar[ServiceState]
+    SERVICE_STATE_STARTING: _ClassVar[ServiceState]
+    SERVICE_STATE_RUNNING: _ClassVar[ServiceState]
+    SERVICE_STATE_DEGRADED: _ClassVar[ServiceState]
+    SERVICE_STATE_STOPPING: _ClassVar[ServiceState]
+CHANNEL_FAULT_NONE: ChannelFault
+CHANNEL_FAULT_OUT_OF_RANGE: ChannelFault
+CHANNEL_FAULT_STUCK: ChannelFault
+CHANNEL_FAULT_NAN: ChannelFault
+CHANNEL_FAULT_DROPOUT: ChannelFault
+CONTACT_STATE_UNKNOWN: ContactState
+CONTACT_STATE_FREE: ContactState
+CONTACT_STATE_TRANSIENT: ContactState
+CONTACT_STATE_PERSISTENT: ContactState
+EVENT_KIND_UNSPECIFIED: EventKind
+EVENT_KIND_CONTACT_START: EventKind
+EVENT_KIND_CONTACT_END: EventKind
+EVENT_KIND_PERSISTENT_CONTACT_ALARM: EventKind
+EVENT_KIND_RELEVITATION_START: EventKind
+EVENT_KIND_RELEVITATION_END: EventKind
+EVENT_KIND_SENSOR_FAULT: EventKind
+EVENT_KIND_SEQUENCE_GAP: EventKind
+EVENT_KIND_COMMAND_REJECTED: EventKind
+EVENT_KIND_SHOCK: EventKind
+EVENT_KIND_RELEVITATION_FAILED: EventKind
+EVENT_KIND_SERVICE_STARTED: EventKind
+EVENT_KIND_SERVICE_STOPPED: EventKind
+SEVERITY_UNSPECIFIED: Severity
+SEVERITY_DEBUG: Severity
+SEVERITY_INFO: Severity
+SEVERITY_WARNING: Severity
+SEVERITY_ERROR: Severity
+SEVERITY_CRITICAL: Severity
+SERVICE_STATE_UNSPECIFIED: ServiceState
+SERVICE_STATE_STARTING: ServiceState
+SERVICE_STATE_RUNNING: ServiceState
+SERVICE_STATE_DEGRADED: ServiceState
+SERVICE_STATE_STOPPING: ServiceState
+
+class Header(_message.Message):
+    __slots__ = ("schema_version", "rig_id", "sequence", "source_time_s", "wall_time_ns", "valid", "producer")
+    SCHEMA_VERSION_FIELD_NUMBER: _ClassVar[int]
+    RIG_ID_FIELD_NUMBER: _ClassVar[int]
+    SEQUENCE_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    WALL_TIME_NS_FIELD_NUMBER: _ClassVar[int]
+    VALID_FIELD_NUMBER: _ClassVar[int]
+    PRODUCER_FIELD_NUMBER: _ClassVar[int]
+    schema_version: int
+    rig_id: str
+    sequence: int
+    source_time_s: float
+    wall_time_ns: int
+    valid: bool
+    producer: str
+    def __init__(self, schema_version: _Optional[int] = ..., rig_id: _Optional[str] = ..., sequence: _Optional[int] = ..., source_time_s: _Optional[float] = ..., wall_time_ns: _Optional[int] = ..., valid: _Optional[bool] = ..., producer: _Optional[str] = ...) -> None: ...
+
+class RawBlock(_message.Message):
+    __slots__ = ("header", "sample_rate_hz", "channel_names", "units", "n_samples", "data")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    SAMPLE_RATE_HZ_FIELD_NUMBER: _ClassVar[int]
+    CHANNEL_NAMES_FIELD_NUMBER: _ClassVar[int]
+    UNITS_FIELD_NUMBER: _ClassVar[int]
+    N_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    sample_rate_hz: float
+    channel_names: _containers.RepeatedScalarFieldContainer[str]
+    units: _containers.RepeatedScalarFieldContainer[str]
+    n_samples: int
+    data: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., sample_rate_hz: _Optional[float] = ..., channel_names: _Optional[_Iterable[str]] = ..., units: _Optional[_Iterable[str]] = ..., n_samples: _Optional[int] = ..., data: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class FrameBlock(_message.Message):
+    __slots__ = ("header", "sample_rate_hz", "channel_names", "units", "n_samples", "data", "channel_faults", "gap_before", "gaps_total", "raw_sequence")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    SAMPLE_RATE_HZ_FIELD_NUMBER: _ClassVar[int]
+    CHANNEL_NAMES_FIELD_NUMBER: _ClassVar[int]
+    UNITS_FIELD_NUMBER: _ClassVar[int]
+    N_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    CHANNEL_FAULTS_FIELD_NUMBER: _ClassVar[int]
+    GAP_BEFORE_FIELD_NUMBER: _ClassVar[int]
+    GAPS_TOTAL_FIELD_NUMBER: _ClassVar[int]
+    RAW_SEQUENCE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    sample_rate_hz: float
+    channel_names: _containers.RepeatedScalarFieldContainer[str]
+    units: _containers.RepeatedScalarFieldContainer[str]
+    n_samples: int
+    data: _containers.RepeatedScalarFieldContainer[float]
+    channel_faults: _containers.RepeatedScalarFieldContainer[int]
+    gap_before: int
+    gaps_total: int
+    raw_sequence: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., sample_rate_hz: _Optional[float] = ..., channel_names: _Optional[_Iterable[str]] = ..., units: _Optional[_Iterable[str]] = ..., n_samples: _Optional[int] = ..., data: _Optional[_Iterable[float]] = ..., channel_faults: _Optional[_Iterable[int]] = ..., gap_before: _Optional[int] = ..., gaps_total: _Optional[int] = ..., raw_sequence: _Optional[int] = ...) -> None: ...
+
+class TruthBlock(_message.Message):
+    __slots__ = ("header", "sample_rate_hz", "channel_names", "units", "n_samples", "data", "truth")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    SAMPLE_RATE_HZ_FIELD_NUMBER: _ClassVar[int]
+    CHANNEL_NAMES_FIELD_NUMBER: _ClassVar[int]
+    UNITS_FIELD_NUMBER: _ClassVar[int]
+    N_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    TRUTH_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    sample_rate_hz: float
+    channel_names: _containers.RepeatedScalarFieldContainer[str]
+    units: _containers.RepeatedScalarFieldContainer[str]
+    n_samples: int
+    data: _containers.RepeatedScalarFieldContainer[float]
+    truth: bool
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., sample_rate_hz: _Optional[float] = ..., channel_names: _Optional[_Iterable[str]] = ..., units: _Optional[_Iterable[str]] = ..., n_samples: _Optional[int] = ..., data: _Optional[_Iterable[float]] = ..., truth: _Optional[bool] = ...) -> None: ...
+
+class PlaneStatus(_message.Message):
+    __slots__ = ("plane", "radius_m", "mean_radius_m", "amp_1x_m", "phase_1x_rad", "contact")
+    PLANE_FIELD_NUMBER: _ClassVar[int]
+    RADIUS_M_FIELD_NUMBER: _ClassVar[int]
+    MEAN_RADIUS_M_FIELD_NUMBER: _ClassVar[int]
+    AMP_1X_M_FIELD_NUMBER: _ClassVar[int]
+    PHASE_1X_RAD_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_FIELD_NUMBER: _ClassVar[int]
+    plane: str
+    radius_m: float
+    mean_radius_m: float
+    amp_1x_m: float
+    phase_1x_rad: float
+    contact: ContactState
+    def __init__(self, plane: _Optional[str] = ..., radius_m: _Optional[float] = ..., mean_radius_m: _Optional[float] = ..., amp_1x_m: _Optional[float] = ..., phase_1x_rad: _Optional[float] = ..., contact: _Optional[_Union[ContactState, str]] = ...) -> None: ...
+
+class MonitorStatus(_message.Message):
+    __slots__ = ("header", "planes", "speed_hz", "contact")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    PLANES_FIELD_NUMBER: _ClassVar[int]
+    SPEED_HZ_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    planes: _containers.RepeatedCompositeFieldContainer[PlaneStatus]
+    speed_hz: float
+    contact: ContactState
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., planes: _Optional[_Iterable[_Union[PlaneStatus, _Mapping]]] = ..., speed_hz: _Optional[float] = ..., contact: _Optional[_Union[ContactState, str]] = ...) -> None: ...
+
+class Event(_message.Message):
+    __slots__ = ("header", "kind", "severity", "plane", "text", "value", "unit")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    SEVERITY_FIELD_NUMBER: _ClassVar[int]
+    PLANE_FIELD_NUMBER: _ClassVar[int]
+    TEXT_FIELD_NUMBER: _ClassVar[int]
+    VALUE_FIELD_NUMBER: _ClassVar[int]
+    UNIT_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    kind: EventKind
+    severity: Severity
+    plane: str
+    text: str
+    value: float
+    unit: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., kind: _Optional[_Union[EventKind, str]] = ..., severity: _Optional[_Union[Severity, str]] = ..., plane: _Optional[str] = ..., text: _Optional[str] = ..., value: _Optional[float] = ..., unit: _Optional[str] = ...) -> None: ...
+
+class PsscAxis(_message.Message):
+    __slots__ = ("axis", "amplitude_a", "phase_rad")
+    AXIS_FIELD_NUMBER: _ClassVar[int]
+    AMPLITUDE_A_FIELD_NUMBER: _ClassVar[int]
+    PHASE_RAD_FIELD_NUMBER: _ClassVar[int]
+    axis: str
+    amplitude_a: float
+    phase_rad: float
+    def __init__(self, axis: _Optional[str] = ..., amplitude_a: _Optional[float] = ..., phase_rad: _Optional[float] = ...) -> None: ...
+
+class PsscCommand(_message.Message):
+    __slots__ = ("enabled", "axes")
+    ENABLED_FIELD_NUMBER: _ClassVar[int]
+    AXES_FIELD_NUMBER: _ClassVar[int]
+    enabled: bool
+    axes: _containers.RepeatedCompositeFieldContainer[PsscAxis]
+    def __init__(self, enabled: _Optional[bool] = ..., axes: _Optional[_Iterable[_Union[PsscAxis, _Mapping]]] = ...) -> None: ...
+
+class SmcCommand(_message.Message):
+    __slots__ = ("enabled", "epsilon")
+    ENABLED_FIELD_NUMBER: _ClassVar[int]
+    EPSILON_FIELD_NUMBER: _ClassVar[int]
+    enabled: bool
+    epsilon: float
+    def __init__(self, enabled: _Optional[bool] = ..., epsilon: _Optional[float] = ...) -> None: ...
+
+class SpeedCommand(_message.Message):
+    __slots__ = ("setpoint_hz", "ramp_hz_per_s")
+    SETPOINT_HZ_FIELD_NUMBER: _ClassVar[int]
+    RAMP_HZ_PER_S_FIELD_NUMBER: _ClassVar[int]
+    setpoint_hz: float
+    ramp_hz_per_s: float
+    def __init__(self, setpoint_hz: _Optional[float] = ..., ramp_hz_per_s: _Optional[float] = ...) -> None: ...
+
+class ShockCommand(_message.Message):
+    __slots__ = ("amplitude_a", "duration_s", "phase_deg", "at_time_s")
+    AMPLITUDE_A_FIELD_NUMBER: _ClassVar[int]
+    DURATION_S_FIELD_NUMBER: _ClassVar[int]
+    PHASE_DEG_FIELD_NUMBER: _ClassVar[int]
+    AT_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    amplitude_a: float
+    duration_s: float
+    phase_deg: float
+    at_time_s: float
+    def __init__(self, amplitude_a: _Optional[float] = ..., duration_s: _Optional[float] = ..., phase_deg: _Optional[float] = ..., at_time_s: _Optional[float] = ...) -> None: ...
+
+class CancelAll(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class ControllerCommand(_message.Message):
+    __slots__ = ("header", "command_id", "issuer", "ttl_s", "pssc", "smc", "speed", "shock", "cancel_all")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    ISSUER_FIELD_NUMBER: _ClassVar[int]
+    TTL_S_FIELD_NUMBER: _ClassVar[int]
+    PSSC_FIELD_NUMBER: _ClassVar[int]
+    SMC_FIELD_NUMBER: _ClassVar[int]
+    SPEED_FIELD_NUMBER: _ClassVar[int]
+    SHOCK_FIELD_NUMBER: _ClassVar[int]
+    CANCEL_ALL_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    command_id: str
+    issuer: str
+    ttl_s: float
+    pssc: PsscCommand
+    smc: SmcCommand
+    speed: SpeedCommand
+    shock: ShockCommand
+    cancel_all: CancelAll
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[str] = ..., issuer: _Optional[str] = ..., ttl_s: _Optional[float] = ..., pssc: _Optional[_Union[PsscCommand, _Mapping]] = ..., smc: _Optional[_Union[SmcCommand, _Mapping]] = ..., speed: _Optional[_Union[SpeedCommand, _Mapping]] = ..., shock: _Optional[_Union[ShockCommand, _Mapping]] = ..., cancel_all: _Optional[_Union[CancelAll, _Mapping]] = ...) -> None: ...
+
+class CommandAck(_message.Message):
+    __slots__ = ("header", "command_id", "issuer", "accepted", "reason", "controller_time_s", "expires_at_s")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    ISSUER_FIELD_NUMBER: _ClassVar[int]
+    ACCEPTED_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    CONTROLLER_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    EXPIRES_AT_S_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    command_id: str
+    issuer: str
+    accepted: bool
+    reason: str
+    controller_time_s: float
+    expires_at_s: float
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[str] = ..., issuer: _Optional[str] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., controller_time_s: _Optional[float] = ..., expires_at_s: _Optional[float] = ...) -> None: ...
+
+class Health(_message.Message):
+    __slots__ = ("header", "service", "state", "counters", "message")
+    class CountersEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: int
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[int] = ...) -> None: ...
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    SERVICE_FIELD_NUMBER: _ClassVar[int]
+    STATE_FIELD_NUMBER: _ClassVar[int]
+    COUNTERS_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    service: str
+    state: ServiceState
+    counters: _containers.ScalarMap[str, int]
+    message: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., service: _Optional[str] = ..., state: _Optional[_Union[ServiceState, str]] = ..., counters: _Optional[_Mapping[str, int]] = ..., message: _Optional[str] = ...) -> None: ...
