@@ -1,0 +1,49 @@
+"""The one console entry point, `ambguard`, and its subcommand table."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Each subcommand lives in a module that exposes `configure(parser)` (adds its arguments, and
+# sub-subcommands if it has them) and `run(args) -> int`. Later issues add rows here.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("ambguard.demo", "run the end-to-end demo"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ambguard",
+        description="Condition monitoring and automatic re-levitation for rotors on active magnetic bearings.",
+    )
+    from ambguard import __version__
+
+    parser.add_argument("--version", action="version", version=f"ambguard {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.configure(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from ambguard.config import ConfigError
+
+    try:
+        return int(args._run(args) or 0)
+    except ConfigError as exc:
+        print(f"ambguard {args.command}: configuration error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

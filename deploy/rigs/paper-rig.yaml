@@ -1,0 +1,1 @@
+../../ambguard/rigs/paper-rig.yaml
