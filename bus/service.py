@@ -1,0 +1,148 @@
+"""Service lifecycle on the bus: liveliness token, ~1 Hz health, SIGTERM/SIGINT to a clean stop.
+
+A node is a thin loop around a pure core; this class gives it the bus plumbing:
+
+    with open_session() as session:
+        svc = Service(session, rig_id, "monitor")
+        svc.install_signal_handlers()          # main thread only
+        with svc:                              # token declared; health publishing
+            sub = svc.subscribe(keys.frames(rig_id), pb.FrameBlock, on_frame)
+            pub = svc.publisher(keys.status(rig_id), pb.MonitorStatus)
+            svc.stop_event.wait()              # until SIGTERM/SIGINT or svc.request_stop()
+        # on exit: subscribers drained and closed, final health sent, publishers and token dropped
+
+Order of shutdown matters: inputs first (so nothing new arrives), then outputs (so what the
+handlers wrote is sent), then the token (so "alive" lasts as long as the service can publish).
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+
+import zenoh
+from google.protobuf.message import Message
+
+from bus import ambguard_pb2 as pb
+from bus import codec, keys, registry
+from bus.session import Publisher
+from bus.subscriber import Subscriber
+
+log = logging.getLogger("bus.service")
+
+
+class Service:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        rig_id: str,
+        name: str,
+        *,
+        health_period_s: float = 1.0 / registry.HEALTH_RATE_HZ,
+        source_clock: Callable[[], float] = time.time,
+    ):
+        self.session = session
+        self.rig_id = keys.validate_name(rig_id)
+        self.name = keys.validate_name(name, "service name")
+        self.health_period_s = health_period_s
+        self.source_clock = source_clock  # rig clock for Health.source_time_s (sim time in sim_rig)
+        self.stop_event = threading.Event()
+        self.counters: dict[str, int] = {}
+        self.state = pb.SERVICE_STATE_STARTING
+        self.health_message = ""
+        self._subs: list[Subscriber] = []
+        self._pubs: list[Publisher] = []
+        self._token: zenoh.LivelinessToken | None = None
+        self._health_pub: Publisher | None = None
+        self._health_thread: threading.Thread | None = None
+        self._health_seq = 0
+        self._lock = threading.Lock()
+
+    # -- wiring ---------------------------------------------------------------------------------
+    def publisher(self, key: str, msg_type: type[Message], **kw) -> Publisher:
+        pub = Publisher(self.session, key, msg_type, **kw)
+        self._pubs.append(pub)
+        return pub
+
+    def subscribe(self, key: str, msg_type: type[Message], handler, **kw) -> Subscriber:
+        kw.setdefault("rig_id", self.rig_id)
+        sub = Subscriber(self.session, key, msg_type, handler, **kw)
+        self._subs.append(sub)
+        return sub
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counters[name] = self.counters.get(name, 0) + n
+
+    def all_counters(self) -> dict[str, int]:
+        with self._lock:
+            out = dict(self.counters)
+        for sub in self._subs:
+            for k, v in sub.counters().items():
+                out[f"{k}"] = out.get(k, 0) + v
+        return out
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def start(self) -> None:
+        self._health_pub = Publisher(self.session, keys.health_stats(self.rig_id, self.name), pb.Health)
+        self._token = self.session.liveliness().declare_token(keys.health_token(self.rig_id, self.name))
+        self.state = pb.SERVICE_STATE_RUNNING
+        self._health_thread = threading.Thread(target=self._health_loop, name=f"health:{self.name}",
+                                               daemon=True)
+        self._health_thread.start()
+        log.info("%s started on rig %s", self.name, self.rig_id)
+
+    def request_stop(self, *_args) -> None:
+        """Signal-safe: only sets the stop event; the owner's loop does the shutdown."""
+        self.stop_event.set()
+
+    def install_signal_handlers(self) -> None:
+        signal.signal(signal.SIGTERM, self.request_stop)
+        signal.signal(signal.SIGINT, self.request_stop)
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        self.state = pb.SERVICE_STATE_STOPPING
+        for sub in self._subs:
+            sub.close()
+        if self._health_thread is not None:
+            self._health_thread.join(5.0)
+        self.publish_health()  # the final counters
+        for pub in self._pubs:
+            pub.close()
+        if self._health_pub is not None:
+            self._health_pub.close()
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        log.info("%s stopped", self.name)
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    # -- health ---------------------------------------------------------------------------------
+    def health_msg(self) -> pb.Health:
+        self._health_seq += 1
+        return pb.Health(
+            header=codec.make_header(self.rig_id, self._health_seq, self.source_clock(), self.name),
+            service=self.name, state=self.state, counters=self.all_counters(),
+            message=self.health_message,
+        )
+
+    def publish_health(self) -> None:
+        if self._health_pub is not None:
+            try:
+                self._health_pub.put(self.health_msg())
+            except zenoh.ZError as e:  # session closing under us: nothing left to tell
+                log.debug("health not sent: %s", e)
+
+    def _health_loop(self) -> None:
+        while not self.stop_event.wait(self.health_period_s):
+            self.publish_health()

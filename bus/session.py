@@ -1,0 +1,120 @@
+"""Zenoh session setup: the embedded loopback default, config files with KEY:VALUE overrides, and
+publishers with the bus's delivery policy.
+
+Default (no arguments): a *peer* listening on tcp/127.0.0.1 with multicast scouting off — no router,
+nothing on the LAN, works in CI sandboxes. A plant deployment passes `--zenoh-config router.json5`
+(mode "client", connect to the router, TLS) and may override single keys with
+`--zenoh-cfg 'connect/endpoints:["tls/router:7447"]'` (value in JSON5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+from collections.abc import Iterable, Sequence
+
+import zenoh
+from google.protobuf.message import Message
+
+from bus import codec, registry
+
+LOOPBACK = "127.0.0.1"
+
+
+def free_port() -> int:
+    """A TCP port on loopback that is free right now (the OS picks; tests use one per session)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((LOOPBACK, 0))
+        return s.getsockname()[1]
+
+
+def loopback_config(listen_port: int | None = None, connect_ports: Iterable[int] = ()) -> zenoh.Config:
+    """A peer on loopback, multicast scouting off; listens on `listen_port` (0/None: OS-chosen)
+    and connects to the peers listening on `connect_ports`."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps("peer"))
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{LOOPBACK}:{listen_port or 0}"]))
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/{LOOPBACK}:{p}" for p in connect_ports]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def parse_override(item: str) -> tuple[str, str]:
+    """'KEY:VALUE' -> (key, json5 value); the key is a Zenoh config path like `connect/endpoints`."""
+    key, sep, value = item.partition(":")
+    if not sep or not key.strip() or not value.strip():
+        raise ValueError(f"--zenoh-cfg expects KEY:VALUE (value in JSON5), got {item!r}")
+    return key.strip(), value.strip()
+
+
+def make_config(config_file: str | None = None, overrides: Sequence[str] = ()) -> zenoh.Config:
+    """The loopback default, or `config_file`; then each 'KEY:VALUE' override in order."""
+    conf = zenoh.Config.from_file(config_file) if config_file else loopback_config()
+    for item in overrides:
+        key, value = parse_override(item)
+        try:
+            conf.insert_json5(key, value)
+        except Exception as e:  # zenoh raises ZError; say which override was wrong
+            raise ValueError(f"--zenoh-cfg {item!r}: {e}") from None
+    return conf
+
+
+def open_session(config_file: str | None = None, overrides: Sequence[str] = ()) -> zenoh.Session:
+    return zenoh.open(make_config(config_file, overrides))
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="Zenoh JSON5 config (e.g. client mode against a router); "
+                        "default: a peer on loopback with multicast scouting off")
+    g.add_argument("--zenoh-cfg", metavar="KEY:VALUE", action="append", default=[],
+                   help="override one Zenoh config key with a JSON5 value (repeatable), "
+                        "e.g. 'connect/endpoints:[\"tcp/127.0.0.1:7447\"]'")
+
+
+def session_from_args(args: argparse.Namespace) -> zenoh.Session:
+    return open_session(getattr(args, "zenoh_config", None), getattr(args, "zenoh_cfg", []) or [])
+
+
+def loopback_sessions(n: int = 2) -> list[zenoh.Session]:
+    """`n` peer sessions on loopback that find each other without scouting: the first listens on
+    a free port, the others connect to it. For tests and benchmarks; close them when done."""
+    port = free_port()
+    first = zenoh.open(loopback_config(port))
+    return [first] + [zenoh.open(loopback_config(0, [port])) for _ in range(n - 1)]
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+class Publisher:
+    """Encodes (strictly) and puts messages of one type on one key, with the registry's QoS:
+    DROP for high-rate data so a slow subscriber never blocks the producer, BLOCK for
+    commands/acks/events, which are rare and must not be lost to a momentary full queue."""
+
+    def __init__(self, session: zenoh.Session, key: str, msg_type: type[Message], *,
+                 drop_when_congested: bool | None = None):
+        if drop_when_congested is None:
+            drop_when_congested = registry.topic_for(msg_type).drop_when_congested
+        self.key = key
+        self.msg_type = msg_type
+        cc = zenoh.CongestionControl.DROP if drop_when_congested else zenoh.CongestionControl.BLOCK
+        prio = zenoh.Priority.DATA if drop_when_congested else zenoh.Priority.INTERACTIVE_HIGH
+        self._pub = session.declare_publisher(key, congestion_control=cc, priority=prio,
+                                              reliability=zenoh.Reliability.RELIABLE)
+        self.count = 0
+
+    def put(self, msg: Message) -> None:
+        if type(msg) is not self.msg_type:
+            raise TypeError(f"{self.key} carries {self.msg_type.__name__}, not {type(msg).__name__}")
+        self._pub.put(codec.encode(msg))
+        self.count += 1
+
+    def put_bytes(self, payload: bytes) -> None:
+        """Unchecked raw payload (tests of the decoders' strictness; replay of recorded bytes)."""
+        self._pub.put(payload)
+
+    def close(self) -> None:
+        self._pub.undeclare()

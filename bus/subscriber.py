@@ -1,0 +1,176 @@
+"""Subscribers that do real work: a Zenoh ring channel drained by a worker thread that decodes
+strictly, counts and rate-limits errors, tracks sequence gaps and hands messages to a handler.
+
+Why a channel and a worker: a slow callback inside Zenoh's network thread throttles every
+publisher in BLOCK mode (measured, DESIGN.md). The ring channel never blocks the network thread;
+when the worker falls behind the oldest samples are dropped, which the sequence tracker reports.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar
+
+import zenoh
+from google.protobuf.message import Message
+
+from bus import codec
+
+M = TypeVar("M", bound=Message)
+
+log = logging.getLogger("bus.subscriber")
+
+
+class RateLimitedLogger:
+    """At most one log line per `interval_s` per key; lines that were held back are counted and
+    the count is reported with the next line. The clock is passed in for tests."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 5.0,
+                 clock: Callable[[], float] = time.monotonic):
+        self.logger = logger
+        self.interval_s = interval_s
+        self.clock = clock
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def log(self, level: int, key: str, msg: str, *args) -> bool:
+        """Log unless `key` logged within the interval; True if a line was written."""
+        now = self.clock()
+        with self._lock:
+            last = self._last.get(key)
+            if last is not None and now - last < self.interval_s:
+                self._suppressed[key] = self._suppressed.get(key, 0) + 1
+                return False
+            self._last[key] = now
+            suppressed = self._suppressed.pop(key, 0)
+        if suppressed:
+            msg = msg + " (%d similar suppressed in the last %.0f s)"
+            args = (*args, suppressed, self.interval_s)
+        self.logger.log(level, msg, *args)
+        return True
+
+    def warning(self, key: str, msg: str, *args) -> bool:
+        return self.log(logging.WARNING, key, msg, *args)
+
+    def suppressed(self, key: str) -> int:
+        with self._lock:
+            return self._suppressed.get(key, 0)
+
+
+@dataclass
+class SequenceTracker:
+    """Per-stream (e.g. producer on a key) expected next sequence number and missing counts.
+    Pure. A sequence lower than expected (producer restart) resets the stream without a gap."""
+
+    expected: dict[str, int] = field(default_factory=dict)
+    gaps: dict[str, int] = field(default_factory=dict)   # missing sequence numbers per stream
+    resets: dict[str, int] = field(default_factory=dict)
+
+    def update(self, stream: str, sequence: int) -> int:
+        """Record `sequence` on `stream`; return how many numbers are missing just before it."""
+        exp = self.expected.get(stream)
+        self.expected[stream] = sequence + 1
+        if exp is None:
+            return 0
+        if sequence >= exp:
+            missing = sequence - exp
+            if missing:
+                self.gaps[stream] = self.gaps.get(stream, 0) + missing
+            return missing
+        self.resets[stream] = self.resets.get(stream, 0) + 1
+        return 0
+
+    @property
+    def total_gaps(self) -> int:
+        return sum(self.gaps.values())
+
+
+class Subscriber(Generic[M]):
+    """Subscribe to `key`, decode `msg_type` strictly in a worker thread, call `handler(msg)`.
+
+    Counters (read any time): received, decoded, decode_errors, handler_errors, gaps. Bad payloads
+    are counted and logged rate-limited, and never stop the worker. `rig_id` (optional) makes
+    messages of another rig decode errors.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        msg_type: type[M],
+        handler: Callable[[M], None],
+        *,
+        rig_id: str | None = None,
+        capacity: int = 1024,
+        rate_limited: RateLimitedLogger | None = None,
+        name: str | None = None,
+    ):
+        self.key = key
+        self.msg_type = msg_type
+        self.handler = handler
+        self.rig_id = rig_id
+        self.rlog = rate_limited or RateLimitedLogger(log)
+        self.sequences = SequenceTracker()
+        self.received = 0
+        self.decoded = 0
+        self.decode_errors = 0
+        self.handler_errors = 0
+        self.last_error: str | None = None
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        self._thread = threading.Thread(target=self._run, name=name or f"sub:{key}", daemon=True)
+        self._thread.start()
+
+    @property
+    def gaps(self) -> int:
+        return self.sequences.total_gaps
+
+    def counters(self) -> dict[str, int]:
+        return {"received": self.received, "decoded": self.decoded,
+                "decode_errors": self.decode_errors, "handler_errors": self.handler_errors,
+                "gaps": self.gaps}
+
+    def _run(self) -> None:
+        recv = self._sub.handler.recv
+        while True:
+            try:
+                sample = recv()
+            except zenoh.ZError:
+                return  # channel closed by close(): everything queued has been handled
+            self.received += 1
+            try:
+                msg = codec.decode(self.msg_type, sample.payload.to_bytes(), rig_id=self.rig_id)
+            except codec.DecodeError as e:
+                self.decode_errors += 1
+                self.last_error = str(e)
+                self.rlog.warning(f"decode:{self.key}", "decode error on %s: %s (total %d)",
+                                  self.key, e, self.decode_errors)
+                continue
+            self.decoded += 1
+            h = msg.header
+            self.sequences.update(f"{h.producer}@{h.rig_id}", h.sequence)
+            try:
+                self.handler(msg)
+            except Exception as e:  # a handler bug must not kill the worker; it is counted
+                self.handler_errors += 1
+                self.rlog.log(logging.ERROR, f"handler:{self.key}", "handler failed on %s: %r (total %d)",
+                              self.key, e, self.handler_errors)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Undeclare; the worker drains what is queued, then exits."""
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:
+            pass  # already undeclared (session closed first)
+        self._thread.join(timeout_s)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
