@@ -408,9 +408,14 @@ _Loader.add_implicit_resolver(
 )
 
 
+def read_yaml(text: str):
+    """Parse YAML safely, reading exponent floats as numbers."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+
+
 def parse_rig(text: str, file: str | Path | None = None) -> Rig:
     try:
-        data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+        data = read_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1} column {mark.column + 1}" if mark else "<yaml>"

@@ -1,0 +1,140 @@
+"""Rig configuration: the paper rig loads, and every kind of bad YAML is an error naming key and file."""
+
+from __future__ import annotations
+
+import dataclasses
+import filecmp
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ambguard.config import ConfigError, Rig, load_rig, packaged_rig_text, read_yaml
+
+REPO = Path(__file__).resolve().parents[1]
+DEPLOY_RIG = REPO / "deploy" / "rigs" / "paper-rig.yaml"
+
+
+def test_paper_rig_loads_with_the_papers_numbers():
+    rig = load_rig(DEPLOY_RIG)
+    assert isinstance(rig, Rig)
+    # Paper §2.2: 2 m shaft, four 10 kg disks of 10 cm radius, bias 4.3 A, 2e6 N/m, 487 N/A, ~1500 N.
+    assert rig.shaft.length_m == 2.0
+    assert [d.mass_kg for d in rig.disks] == [10.0] * 4
+    assert all(d.radius_m == 0.10 for d in rig.disks)
+    assert rig.amb.bias_current_a == 4.3
+    assert rig.amb.negative_stiffness_n_per_m == 2e6
+    assert rig.amb.current_gain_n_per_a == 487.0
+    # Paper §2.2: TDB1 bushing 0.45 mm, TDB2/TDB3 rolling 0.7 mm; §3.1 μ = 0.15.
+    assert rig.tdb("TDB1").clearance_m == pytest.approx(0.45e-3)
+    assert rig.tdb("TDB1").kind == "bushing" and rig.tdb("TDB1").friction_coefficient == 0.15
+    assert {rig.tdb(n).clearance_m for n in ("TDB2", "TDB3")} == {0.7e-3}
+    # Paper §2.2: S1/S2 7 cm from TDB1; eight probes in four planes at ±45°.
+    assert abs(rig.plane("S1S2").position_m - rig.tdb("TDB1").position_m) == pytest.approx(0.07)
+    assert rig.probe_names == tuple(f"S{i}" for i in range(1, 9))
+    # Paper §4.1: r1 = 290 µm, r2 = 250 µm, n = 1500; §4.2: ε = 10.
+    assert rig.relevitation.detect_radius_m == pytest.approx(290e-6)
+    assert rig.relevitation.window_samples == 1500
+    # Total mass about 100 kg (paper §2.2): shaft + disks.
+    import math
+
+    shaft_kg = math.pi / 4 * rig.shaft.outer_diameter_m**2 * rig.shaft.length_m * rig.shaft.density_kg_m3
+    assert shaft_kg + sum(d.mass_kg for d in rig.disks) == pytest.approx(100.0, rel=0.02)
+
+
+def test_packaged_rig_is_the_deploy_rig():
+    assert DEPLOY_RIG.read_text() == packaged_rig_text()
+    assert filecmp.cmp(DEPLOY_RIG, REPO / "ambguard" / "rigs" / "paper-rig.yaml", shallow=False)
+    assert load_rig(None) == load_rig(DEPLOY_RIG)
+
+
+def test_config_objects_are_frozen():
+    rig = load_rig()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rig.rig_id = "x"  # type: ignore[misc]
+
+
+def _mutated(tmp_path: Path, mutate) -> Path:
+    data = read_yaml(packaged_rig_text())
+    mutate(data)
+    p = tmp_path / "bad-rig.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def _set(path: str, value):
+    def mutate(d):
+        keys = path.split(".")
+        for k in keys[:-1]:
+            d = d[int(k)] if isinstance(d, list) else d[k]
+        d[keys[-1]] = value
+
+    return mutate
+
+
+def _delete(path: str):
+    def mutate(d):
+        keys = path.split(".")
+        for k in keys[:-1]:
+            d = d[int(k)] if isinstance(d, list) else d[k]
+        del d[keys[-1]]
+
+    return mutate
+
+
+@pytest.mark.parametrize(
+    ("mutate", "key", "words"),
+    [
+        (_set("shaft.colour", "red"), "shaft.colour", "unknown key"),
+        (_set("bogus_top", 1), "bogus_top", "unknown key"),
+        (_delete("amb.bias_current_a"), "amb.bias_current_a", "missing key"),
+        (_delete("tdbs.0.clearance_m"), "tdbs[0].clearance_m", "missing key"),
+        (_set("shaft.length_m", "two metres"), "shaft.length_m", "expected a number"),
+        (_set("shaft.n_elements", 15.5), "shaft.n_elements", "expected an integer"),
+        (_set("controller.preload_integrators", "yes"), "controller.preload_integrators", "true or false"),
+        (_set("tdbs.0.clearance_m", -0.45e-3), "tdbs[0].clearance_m", "must be > 0"),
+        (_set("tdbs.0.clearance_m", 2e-3), "tdbs[0].clearance_m", "air gap"),
+        (_set("sensors.planes.0.position_m", 2.5), "sensors.planes[0].position_m", "outside the shaft"),
+        (_set("disks.1.position_m", -0.1), "disks[1].position_m", "outside the shaft"),
+        (_set("amb.axis_angles_deg", [45.0]), "amb.axis_angles_deg", "list of 2"),
+        (_set("relevitation.release_radius_m", 300e-6), "relevitation.release_radius_m", "below r1"),
+        (_set("sensors.offset_v", 25.0), "sensors.offset_v", "inside range_v"),
+        (_set("rig_id", "a/b"), "rig_id", "key-expression"),
+        (_set("kind", "hybrid"), "kind", "simulated"),
+        (_set("schema_version", 99), "schema_version", "unsupported version"),
+        (_set("tdbs.1.name", "TDB1"), "tdbs[1].name", "duplicate"),
+        (_set("amb.control_current_limit_a", 6.0), "amb.control_current_limit_a", "bias current"),
+    ],
+)
+def test_bad_rig_names_the_key_and_the_file(tmp_path, mutate, key, words):
+    path = _mutated(tmp_path, mutate)
+    with pytest.raises(ConfigError) as err:
+        load_rig(path)
+    msg = str(err.value)
+    assert err.value.key == key, msg
+    assert str(path) in msg and words in msg
+
+
+def test_broken_yaml_names_the_line(tmp_path):
+    p = tmp_path / "broken.yaml"
+    p.write_text("rig_id: x\nshaft: [unclosed\n")
+    with pytest.raises(ConfigError) as err:
+        load_rig(p)
+    assert "not valid YAML" in str(err.value) and "line" in err.value.key and str(p) in str(err.value)
+
+
+def test_missing_file_and_non_mapping(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_rig(tmp_path / "nope.yaml")
+    p = tmp_path / "list.yaml"
+    p.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="expected a mapping"):
+        load_rig(p)
+
+
+def test_exponent_floats_without_dot_are_numbers(tmp_path):
+    # PyYAML's YAML 1.1 reads "5e7" as a string; our loader must read it as 5e7.
+    p = _mutated(tmp_path, lambda d: None)
+    text = p.read_text().replace("50000000.0", "5e7")
+    p.write_text(text)
+    assert load_rig(p).tdb("TDB1").contact_stiffness_n_per_m == 5e7
