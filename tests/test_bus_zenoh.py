@@ -1,0 +1,258 @@
+"""The bus over real Zenoh sessions on loopback (peers, multicast scouting off, a fresh port each)."""
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from bus import ambguard_pb2 as pb
+from bus import codec, keys, registry, session
+from bus.examples import example_messages
+from bus.service import Service
+from bus.subscriber import RateLimitedLogger, Subscriber
+
+RIG = "test-rig"
+REPO = Path(__file__).resolve().parents[1]
+
+
+def wait_for(cond, timeout_s=5.0, poll_s=0.01):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(poll_s)
+    return cond()
+
+
+@pytest.fixture
+def sessions():
+    ss = session.loopback_sessions(2)
+    yield ss
+    for s in ss:
+        s.close()
+
+
+class Inbox:
+    def __init__(self):
+        self.items = []
+        self.lock = threading.Lock()
+
+    def __call__(self, msg):
+        with self.lock:
+            self.items.append(msg)
+
+    def __len__(self):
+        with self.lock:
+            return len(self.items)
+
+
+def _connect(pub, sub, probe, timeout_s=5.0):
+    """Publish `probe` until the subscriber has decoded one: route establishment takes a moment."""
+    deadline = time.monotonic() + timeout_s
+    while sub.decoded == 0 and time.monotonic() < deadline:
+        pub.put(probe)
+        wait_for(lambda: sub.decoded > 0, 0.05)
+    assert sub.decoded > 0, f"no route to {sub.key} within {timeout_s} s"
+
+
+@pytest.mark.parametrize("msg", example_messages(RIG), ids=lambda m: type(m).__name__)
+def test_every_message_type_round_trips_between_two_sessions(sessions, msg):
+    a, b = sessions
+    topic = registry.topic_for(type(msg))
+    key = keys.health_stats(RIG, "examples") if type(msg) is pb.Health else topic.key(RIG)
+    inbox = Inbox()
+    with Subscriber(b, key, type(msg), inbox, rig_id=RIG) as sub:
+        pub = session.Publisher(a, key, type(msg))
+        _connect(pub, sub, msg)
+        pub.close()
+    assert inbox.items[0] == msg
+    assert sub.decode_errors == 0
+
+
+def test_bad_payloads_are_counted_logged_and_do_not_stop_the_subscriber(sessions, caplog):
+    a, b = sessions
+    caplog.set_level(logging.WARNING, logger="bus.subscriber")
+    good = [m for m in example_messages(RIG) if isinstance(m, pb.RawBlock)][0]
+    good_bytes = codec.encode(good)
+    wrong_version = pb.RawBlock()
+    wrong_version.CopyFrom(good)
+    wrong_version.header.schema_version = 99
+    wrong_shape = pb.RawBlock()
+    wrong_shape.CopyFrom(good)
+    wrong_shape.n_samples = 99
+    bad = {
+        "truncated": (good_bytes[: len(good_bytes) // 2], "does not parse"),
+        "oversized": (good_bytes * 400, "exceeds limit"),
+        "wrong version": (wrong_version.SerializeToString(), "wrong schema version 99"),
+        "wrong shape": (wrong_shape.SerializeToString(), "data length 1400 != channels x n_samples"),
+        "garbage": (b"\x07garbage\xff\xff\xff", "does not parse"),
+    }
+    inbox = Inbox()
+    # interval 0: every error logs, so each kind's line can be checked
+    rlog = RateLimitedLogger(logging.getLogger("bus.subscriber"), interval_s=0.0)
+    with Subscriber(b, keys.raw(RIG), pb.RawBlock, inbox, rig_id=RIG, rate_limited=rlog) as sub:
+        pub = session.Publisher(a, keys.raw(RIG), pb.RawBlock, drop_when_congested=False)
+        _connect(pub, sub, good)
+        before = len(inbox)
+        for payload, _ in bad.values():
+            pub.put_bytes(payload)
+        good.header.sequence = 1000
+        pub.put(good)
+        assert wait_for(lambda: len(inbox) > before and sub.decode_errors == len(bad))
+        pub.close()
+    assert sub.decode_errors == len(bad)
+    assert inbox.items[-1].header.sequence == 1000  # still receiving after the errors
+    text = "\n".join(r.getMessage() for r in caplog.records)
+    for name, (_, reason) in bad.items():
+        assert reason in text, f"{name}: {reason!r} not logged"
+
+
+def test_a_flood_of_bad_messages_gives_a_bounded_log(sessions, caplog):
+    a, b = sessions
+    caplog.set_level(logging.WARNING, logger="bus.subscriber")
+    inbox = Inbox()
+    good = [m for m in example_messages(RIG) if isinstance(m, pb.Event)][0]
+    with Subscriber(b, keys.events(RIG), pb.Event, inbox, rig_id=RIG) as sub:  # default 5 s interval
+        pub = session.Publisher(a, keys.events(RIG), pb.Event)  # BLOCK: none of the 1000 lost
+        _connect(pub, sub, good)
+        for _ in range(1000):
+            pub.put_bytes(b"\xff\xfe bad")
+        assert wait_for(lambda: sub.decode_errors == 1000, 10.0)
+        pub.close()
+    lines = [r for r in caplog.records if "decode error" in r.getMessage()]
+    assert 1 <= len(lines) <= 3  # one at the start, at most one more per 5 s of this ~1 s test
+    assert sub.rlog.suppressed(f"decode:{keys.events(RIG)}") >= 997
+
+
+def test_sequence_gaps_are_counted(sessions):
+    a, b = sessions
+    msgs = {m.header.sequence: m for m in (example_messages(RIG, s)[0] for s in (1, 2, 3, 6, 7, 10))}
+    inbox = Inbox()
+    with Subscriber(b, keys.raw(RIG), pb.RawBlock, inbox, rig_id=RIG) as sub:
+        pub = session.Publisher(a, keys.raw(RIG), pb.RawBlock, drop_when_congested=False)
+        _connect(pub, sub, msgs[1])
+        for s in (2, 3, 6, 7, 10):
+            pub.put(msgs[s])
+        assert wait_for(lambda: len(inbox) >= 6 and inbox.items[-1].header.sequence == 10)
+        pub.close()
+    received = [m.header.sequence for m in inbox.items]
+    assert received[-5:] == [2, 3, 6, 7, 10]
+    assert sub.gaps == 2 + 2  # 4,5 and 8,9
+
+
+def test_messages_from_another_rig_are_rejected(sessions):
+    a, b = sessions
+    inbox = Inbox()
+    mine, theirs = example_messages(RIG)[4], example_messages("other-rig")[4]
+    with Subscriber(b, keys.events(RIG), pb.Event, inbox, rig_id=RIG) as sub:
+        pub = session.Publisher(a, keys.events(RIG), pb.Event)
+        _connect(pub, sub, mine)
+        pub.put(theirs)
+        assert wait_for(lambda: sub.decode_errors == 1)
+        pub.close()
+    assert "wrong rig 'other-rig'" in sub.last_error
+
+
+def test_a_slow_handler_does_not_block_the_publisher(sessions):
+    a, b = sessions
+    release = threading.Event()
+    raw = example_messages(RIG)[0]
+
+    def slow(_msg):
+        release.wait(5.0)
+
+    with Subscriber(b, keys.raw(RIG), pb.RawBlock, slow, rig_id=RIG, capacity=8) as sub:
+        pub = session.Publisher(a, keys.raw(RIG), pb.RawBlock)
+        _connect(pub, sub, raw)  # the worker is now stuck in the handler
+        # Baseline in the same run: the same puts to a key nobody subscribes to.
+        free = session.Publisher(a, keys.frames(RIG), pb.RawBlock, drop_when_congested=True)
+        t0 = time.perf_counter()
+        for _ in range(500):
+            free.put(raw)
+        t_free = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for _ in range(500):
+            pub.put(raw)
+        t_slow = time.perf_counter() - t0
+        release.set()
+        pub.close()
+        free.close()
+    assert t_slow < 20 * t_free + 0.5  # a blocked producer would wait 5 s on the handler
+
+
+CHILD = textwrap.dedent("""
+    import sys, zenoh
+    from bus.service import Service
+    from bus.session import loopback_config
+    with zenoh.open(loopback_config(0, [int(sys.argv[1])])) as s:
+        svc = Service(s, "test-rig", "child", health_period_s=0.1)
+        svc.install_signal_handlers()
+        with svc:
+            print("ready", flush=True)
+            svc.stop_event.wait(30)
+        print("stopped", flush=True)
+""")
+
+
+def test_liveliness_token_follows_a_service_process_through_sigterm():
+    port = session.free_port()
+    with zenoh.open(session.loopback_config(port)) as s:
+        changes = s.liveliness().declare_subscriber(keys.health_tokens_all(RIG),
+                                                    zenoh.handlers.FifoChannel(64), history=True)
+        health = Inbox()
+        hsub = Subscriber(s, keys.health_stats(RIG, "child"), pb.Health, health, rig_id=RIG)
+        env = dict(os.environ, PYTHONPATH=str(REPO))
+        proc = subprocess.Popen([sys.executable, "-c", CHILD, str(port)], cwd=REPO, env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            def next_change(timeout_s):
+                deadline = time.monotonic() + timeout_s
+                while time.monotonic() < deadline:
+                    sample = changes.try_recv()
+                    if sample is not None:
+                        return sample
+                    time.sleep(0.01)
+                return None
+
+            put = next_change(15.0)
+            assert put is not None, "token never appeared"
+            assert str(put.key_expr) == keys.health_token(RIG, "child")
+            assert put.kind == zenoh.SampleKind.PUT
+            replies = list(s.liveliness().get(keys.health_tokens_all(RIG), timeout=2.0))
+            assert [str(r.ok.key_expr) for r in replies if r.ok] == [keys.health_token(RIG, "child")]
+            assert wait_for(lambda: len(health) >= 2, 5.0), "no health messages"
+            assert health.items[-1].state == pb.SERVICE_STATE_RUNNING
+
+            proc.send_signal(signal.SIGTERM)
+            gone = next_change(10.0)
+            assert gone is not None and gone.kind == zenoh.SampleKind.DELETE
+            out, err = proc.communicate(timeout=10)
+            assert proc.returncode == 0, err
+            assert out.split() == ["ready", "stopped"]
+            assert wait_for(lambda: health.items[-1].state == pb.SERVICE_STATE_STOPPING, 2.0)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(5)
+            hsub.close()
+            changes.undeclare()
+
+
+def test_service_in_process_stops_on_request_and_drops_token(sessions):
+    a, b = sessions
+    svc = Service(a, RIG, "inproc", health_period_s=0.05)
+    with svc:
+        assert wait_for(lambda: any(r.ok for r in b.liveliness().get(keys.health_token(RIG, "inproc"),
+                                                                     timeout=0.5)), 5.0)
+        threading.Timer(0.1, svc.request_stop).start()
+        assert svc.stop_event.wait(5.0)
+    assert wait_for(lambda: not any(r.ok for r in b.liveliness().get(keys.health_token(RIG, "inproc"),
+                                                                     timeout=0.5)), 5.0)
