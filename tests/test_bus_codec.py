@@ -159,3 +159,23 @@ def test_corrupted_valid_block_decodes_or_raises(pos, byte):
     except codec.DecodeError:
         return
     assert codec.block_array(msg).shape == (len(msg.channel_names), msg.n_samples)
+
+
+def test_messages_decode_from_mcap_by_their_embedded_schema_alone(tmp_path):
+    """MCAP carries the schema: a reader that builds classes from it (as Foxglove and the mcap
+    CLI do) decodes our blocks without importing bus."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+    from mcap_protobuf.writer import Writer
+
+    msgs = example_messages(RIG)
+    path = tmp_path / "bus.mcap"
+    with path.open("wb") as f, Writer(f) as w:
+        for i, m in enumerate(msgs):
+            w.write_message(topic=f"/{type(m).__name__}", message=m, log_time=i, publish_time=i)
+    with path.open("rb") as f:
+        decoded = [(s.name, m) for s, _, _, m in
+                   make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+    assert [name for name, _ in decoded] == [type(m).DESCRIPTOR.full_name for m in msgs]
+    raw_back = decoded[0][1]
+    assert list(raw_back.data) == list(msgs[0].data) and list(raw_back.channel_names)[-1] == "keyphasor"
