@@ -277,7 +277,7 @@ def _validate(rig: Rig, file) -> None:
     if rig.schema_version != SCHEMA_VERSION:
         raise ConfigError(file, "schema_version", f"unsupported version {rig.schema_version} (this build reads {SCHEMA_VERSION})")
     if not rig.rig_id or any(c in rig.rig_id for c in "/*$#?@ \t"):
-        raise ConfigError(file, "rig_id", f"must be a non-empty key-expression chunk without / * $ # ? @ or spaces, got {rig.rig_id!r}")
+        raise ConfigError(file, "rig_id", f"must be a key-expression chunk without / * $ # ? @ or spaces, got {rig.rig_id!r}")
     if rig.kind not in ("simulated", "real"):
         raise ConfigError(file, "kind", f"must be 'simulated' or 'real', got {rig.kind!r}")
     if rig.gravity_m_per_s2 < 0:

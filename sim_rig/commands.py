@@ -1,0 +1,223 @@
+"""The AMB controller's command book: bounds every command, acks it, and lapses compensation on its TTL.
+
+Pure: the controller's own clock (simulation time for the simulated rig) is passed in, so a test
+asserts TTL behaviour in sample time. Policy, chosen for a real plant:
+- Compensation (PSSC phasors, SMC estimator) is active only while its latest command is alive:
+  each accepted command replaces the previous one of its kind and lives `ttl_s` from the moment
+  the controller accepted it; a supervisor renews it, and if it falls silent the controller drops
+  the compensation by itself at `expires_at_s`. `enabled: false` or CancelAll ends it at once.
+- Speed and shock are machine actions, not compensation, and only a simulated rig accepts them
+  (a real controller adapter constructed with `simulated=False` refuses them). A speed command
+  sets a persistent set-point; its TTL bounds only how long it may wait to be applied (here: at
+  once). A shock scheduled later than its TTL is refused.
+- Every command must name its issuer and carry an id; a repeated (issuer, id) is refused, so a
+  re-sent packet cannot double an action.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+from bus import ambguard_pb2 as pb
+
+# Bounds not in the rig file, chosen: the SMC estimator ε stays within the range of the paper's
+# Fig. 18 study (a larger ε widens the notch until it distorts the loop); a shock pulse longer
+# than 0.1 s is a step, not a shock.
+SMC_MAX_EPSILON_PER_S = 100.0
+SHOCK_MAX_DURATION_S = 0.1
+
+
+@dataclass(frozen=True)
+class Limits:
+    axis_names: tuple[str, ...]
+    pssc_max_current_a: float
+    shock_max_current_a: float
+    max_speed_hz: float
+    max_ramp_hz_per_s: float
+    max_ttl_s: float
+    smc_max_epsilon_per_s: float = SMC_MAX_EPSILON_PER_S
+
+    @classmethod
+    def from_rig(cls, rig) -> Limits:
+        return cls(axis_names=rig.axis_names, pssc_max_current_a=rig.relevitation.pssc_max_current_a,
+                   shock_max_current_a=rig.amb.control_current_limit_a, max_speed_hz=rig.speed.max_hz,
+                   max_ramp_hz_per_s=rig.speed.max_ramp_hz_per_s,
+                   max_ttl_s=rig.relevitation.max_command_ttl_s)
+
+
+@dataclass(frozen=True)
+class Decision:
+    accepted: bool
+    reason: str
+    expires_at_s: float = math.nan
+
+
+@dataclass(frozen=True)
+class Pssc:
+    amplitudes_a: tuple[float, ...]  # per axis, in Limits.axis_names order
+    phases_rad: tuple[float, ...]
+    issuer: str
+    command_id: str
+    expires_at_s: float
+
+
+@dataclass(frozen=True)
+class Smc:
+    epsilon_per_s: float
+    issuer: str
+    command_id: str
+    expires_at_s: float
+
+
+@dataclass(frozen=True)
+class SpeedSetpoint:
+    setpoint_hz: float
+    ramp_hz_per_s: float
+
+
+@dataclass(frozen=True)
+class ShockRequest:
+    amplitude_a: float
+    duration_s: float
+    phase_deg: float
+    at_time_s: float | None
+
+
+@dataclass
+class CommandBook:
+    limits: Limits
+    simulated: bool
+    pssc: Pssc | None = None
+    smc: Smc | None = None
+    # Actions for the rig to take once (speed set-points and shocks), in order of acceptance.
+    pending_speed: SpeedSetpoint | None = None
+    pending_shocks: list[ShockRequest] = field(default_factory=list)
+    lapsed: list[str] = field(default_factory=list)  # ids that lapsed on their TTL (for logs)
+    _seen: deque = field(default_factory=lambda: deque(maxlen=4096))
+
+    def submit(self, cmd: pb.ControllerCommand, now_s: float) -> Decision:
+        """Validate and apply one command at controller time `now_s`."""
+        d = self._check_common(cmd)
+        if d is not None:
+            return d
+        kind = cmd.WhichOneof("body")
+        expires = now_s + cmd.ttl_s
+        if kind == "pssc":
+            d = self._pssc(cmd, expires)
+        elif kind == "smc":
+            d = self._smc(cmd, expires)
+        elif kind == "speed":
+            d = self._speed(cmd)
+        elif kind == "shock":
+            d = self._shock(cmd, now_s, expires)
+        elif kind == "cancel_all":
+            self.pssc = None
+            self.smc = None
+            self.pending_shocks.clear()
+            d = Decision(True, "accepted: compensation and pending shocks cancelled", now_s)
+        else:
+            d = Decision(False, "rejected: command has no body (pssc, smc, speed, shock or cancel_all)")
+        if d.accepted:
+            self._seen.append((cmd.issuer, cmd.command_id))
+        return d
+
+    def expire(self, now_s: float) -> list[str]:
+        """Drop compensation whose TTL lapsed by `now_s`; returns the lapsed command ids."""
+        out = []
+        if self.pssc is not None and now_s >= self.pssc.expires_at_s:
+            out.append(self.pssc.command_id)
+            self.pssc = None
+        if self.smc is not None and now_s >= self.smc.expires_at_s:
+            out.append(self.smc.command_id)
+            self.smc = None
+        self.lapsed.extend(out)
+        return out
+
+    def next_expiry_s(self) -> float:
+        times = [c.expires_at_s for c in (self.pssc, self.smc) if c is not None]
+        return min(times) if times else math.inf
+
+    def take_actions(self) -> tuple[SpeedSetpoint | None, list[ShockRequest]]:
+        speed, shocks = self.pending_speed, list(self.pending_shocks)
+        self.pending_speed = None
+        self.pending_shocks.clear()
+        return speed, shocks
+
+    # -- checks ---------------------------------------------------------------------------------
+    def _check_common(self, cmd: pb.ControllerCommand) -> Decision | None:
+        if not cmd.issuer:
+            return Decision(False, "rejected: issuer is empty")
+        if not cmd.command_id:
+            return Decision(False, "rejected: command_id is empty")
+        if (cmd.issuer, cmd.command_id) in self._seen:
+            return Decision(False, f"rejected: duplicate command_id {cmd.command_id!r} from {cmd.issuer!r}")
+        if not (math.isfinite(cmd.ttl_s) and 0 < cmd.ttl_s <= self.limits.max_ttl_s):
+            return Decision(False, f"rejected: ttl_s {cmd.ttl_s} outside (0, {self.limits.max_ttl_s}] s")
+        return None
+
+    def _pssc(self, cmd, expires: float) -> Decision:
+        p = cmd.pssc
+        if not p.enabled:
+            self.pssc = None
+            return Decision(True, "accepted: PSSC off", expires)
+        n = len(self.limits.axis_names)
+        amps = [0.0] * n
+        phases = [0.0] * n
+        seen = set()
+        for ax in p.axes:
+            if ax.axis not in self.limits.axis_names:
+                return Decision(False, f"rejected: unknown axis {ax.axis!r} (axes: {', '.join(self.limits.axis_names)})")
+            if ax.axis in seen:
+                return Decision(False, f"rejected: axis {ax.axis} given twice")
+            seen.add(ax.axis)
+            if not (math.isfinite(ax.amplitude_a) and math.isfinite(ax.phase_rad)):
+                return Decision(False, f"rejected: axis {ax.axis}: amplitude and phase must be finite")
+            if not 0 <= ax.amplitude_a <= self.limits.pssc_max_current_a:
+                return Decision(False, f"rejected: axis {ax.axis}: amplitude {ax.amplitude_a} A outside "
+                                       f"[0, {self.limits.pssc_max_current_a}] A")
+            i = self.limits.axis_names.index(ax.axis)
+            amps[i], phases[i] = ax.amplitude_a, ax.phase_rad
+        if not seen:
+            return Decision(False, "rejected: PSSC enabled with no axes")
+        self.pssc = Pssc(tuple(amps), tuple(phases), cmd.issuer, cmd.command_id, expires)
+        return Decision(True, "accepted: PSSC on", expires)
+
+    def _smc(self, cmd, expires: float) -> Decision:
+        s = cmd.smc
+        if not s.enabled:
+            self.smc = None
+            return Decision(True, "accepted: SMC off", expires)
+        if not (math.isfinite(s.epsilon) and 0 < s.epsilon <= self.limits.smc_max_epsilon_per_s):
+            return Decision(False, f"rejected: SMC epsilon {s.epsilon} outside (0, {self.limits.smc_max_epsilon_per_s}] 1/s")
+        self.smc = Smc(s.epsilon, cmd.issuer, cmd.command_id, expires)
+        return Decision(True, "accepted: SMC on", expires)
+
+    def _speed(self, cmd) -> Decision:
+        if not self.simulated:
+            return Decision(False, "refused: speed commands are accepted only by a simulated rig")
+        s = cmd.speed
+        if not (math.isfinite(s.setpoint_hz) and 0 <= s.setpoint_hz <= self.limits.max_speed_hz):
+            return Decision(False, f"rejected: speed set-point {s.setpoint_hz} Hz outside [0, {self.limits.max_speed_hz}] Hz")
+        if not (math.isfinite(s.ramp_hz_per_s) and 0 < s.ramp_hz_per_s <= self.limits.max_ramp_hz_per_s):
+            return Decision(False, f"rejected: ramp {s.ramp_hz_per_s} Hz/s outside (0, {self.limits.max_ramp_hz_per_s}] Hz/s")
+        self.pending_speed = SpeedSetpoint(s.setpoint_hz, s.ramp_hz_per_s)
+        return Decision(True, "accepted: speed set-point", math.nan)
+
+    def _shock(self, cmd, now_s: float, expires: float) -> Decision:
+        if not self.simulated:
+            return Decision(False, "refused: shock commands are accepted only by a simulated rig")
+        s = cmd.shock
+        if not (math.isfinite(s.amplitude_a) and 0 < s.amplitude_a <= self.limits.shock_max_current_a):
+            lim = self.limits.shock_max_current_a
+            return Decision(False, f"rejected: shock amplitude {s.amplitude_a} A outside (0, {lim}] A")
+        if not (math.isfinite(s.duration_s) and 0 < s.duration_s <= SHOCK_MAX_DURATION_S):
+            return Decision(False, f"rejected: shock duration {s.duration_s} s outside (0, {SHOCK_MAX_DURATION_S}] s")
+        if not math.isfinite(s.phase_deg):
+            return Decision(False, "rejected: shock phase must be finite")
+        at = s.at_time_s if s.HasField("at_time_s") else None
+        if at is not None and not (math.isfinite(at) and now_s <= at <= expires):
+            return Decision(False, f"rejected: shock time {at} s outside [now {now_s:.4f}, now + ttl {expires:.4f}] s")
+        self.pending_shocks.append(ShockRequest(s.amplitude_a, s.duration_s, s.phase_deg, at))
+        return Decision(True, "accepted: shock scheduled", at if at is not None else now_s)
