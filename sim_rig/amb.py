@@ -1,4 +1,4 @@
-"""AMB force law of the paper's Eq. 2 (tanh saturation), its constants derived from the datasheet numbers, and its linearisation."""
+"""AMB force law of the paper's Eq. 2 (tanh saturation), its constants from the datasheet numbers, its linearisation."""
 
 from __future__ import annotations
 
