@@ -10,6 +10,7 @@ import sys
 # sub-subcommands if it has them) and `run(args) -> int`. Later issues add rows here.
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("ambguard.demo", "run the end-to-end demo"),
+    "analyze": ("sim_rig.analyze_cli", "steady-rub solutions at a speed (paper Eqs. 8-17) or the bi-stable speed map"),
 }
 
 
