@@ -10,6 +10,10 @@ import sys
 # sub-subcommands if it has them) and `run(args) -> int`. Later issues add rows here.
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("ambguard.demo", "run the end-to-end demo"),
+    "daq": ("daq.node", "acquire raw blocks (bus, UDP or MCAP replay), calibrate, check, publish frames"),
+    "record": ("daq.record_cli", "record a rig's bus topics to rotating MCAP files"),
+    "recover": ("daq.recover_cli", "salvage an MCAP recording whose writer was killed"),
+    "info": ("daq.info_cli", "print a recording's span, channels, counts, gaps and sensor faults"),
     "analyze": ("sim_rig.analyze_cli", "steady-rub solutions at a speed (paper Eqs. 8-17) or the bi-stable speed map"),
 }
 

@@ -1,0 +1,175 @@
+"""`ambguard daq`: the thin node around daq.calibration — one source (bus, UDP or MCAP replay) in,
+calibrated FrameBlocks and Health out (plus, for a replay, the raw and truth blocks re-keyed to the
+replay rig id so that a replay never mixes with live data)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+import time
+
+import zenoh
+
+from ambguard.config import Rig, add_rig_arg, load_rig, parse_rig
+from bus import ambguard_pb2 as pb
+from bus import codec, keys
+from bus.service import Service
+from bus.session import add_zenoh_args, session_from_args
+from daq import recording
+from daq.calibration import Calibration, CheckLimits, DaqCore
+from daq.reorder import ReorderWindow
+from daq.sources import BusSource, ReplaySource, Source, UdpSource
+
+log = logging.getLogger("daq.node")
+SERVICE = "daq"
+
+
+class DaqNode:
+    """Source -> DaqCore -> FrameBlock publisher. `on_raw` runs in the source's thread."""
+
+    def __init__(self, svc: Service, cal: Calibration, source: Source, *,
+                 limits: CheckLimits | None = None, republish_raw: bool = False):
+        self.svc = svc
+        self.rig_id = svc.rig_id
+        self.cal = cal
+        self.source = source
+        self.core = DaqCore(cal, limits or CheckLimits())
+        self.channels = cal.frame_channels
+        self.frames = svc.publisher(keys.frames(self.rig_id), pb.FrameBlock)
+        self.raw_out = svc.publisher(keys.raw(self.rig_id), pb.RawBlock) if republish_raw else None
+        self.truth_out = svc.publisher(keys.truth(self.rig_id), pb.TruthBlock) if republish_raw else None
+        self.published = 0
+        self.invalid_frames = 0
+        self.process_errors = 0
+        self._lock = threading.Lock()
+        svc.all_counters = self.counters  # Health reports the node's counters
+
+    def counters(self) -> dict[str, int]:
+        c = {"blocks": self.core.blocks, "frames": self.published, "invalid_frames": self.invalid_frames,
+             "gaps": self.core.gaps_total, "sequence_resets": sum(self.core.sequences.resets.values()),
+             "process_errors": self.process_errors, **self.source.counters()}
+        c.update({f"fault:{k}": v for k, v in self.core.fault_blocks.items()})
+        return c
+
+    def on_raw(self, raw: pb.RawBlock) -> None:
+        try:
+            h = raw.header
+            f = self.core.process(h.sequence, h.source_time_s, raw.sample_rate_hz, raw.channel_names,
+                                  codec.block_array(raw))
+            valid = f.valid and h.valid
+            msg = codec.frame_block(
+                codec.make_header(self.rig_id, f.sequence, f.source_time_s, SERVICE, valid=valid),
+                f.sample_rate_hz, f.data, self.channels, channel_faults=f.channel_faults.tolist(),
+                gap_before=f.gap_before, gaps_total=f.gaps_total, raw_sequence=f.sequence)
+            if self.raw_out is not None:
+                self.raw_out.put(raw)
+            self.frames.put(msg)
+        except (codec.DecodeError, ValueError) as e:  # a block we cannot turn into a frame: counted
+            self.process_errors += 1
+            log.warning("block %s not processed: %s", raw.header.sequence, e)
+            return
+        self.published += 1
+        self.invalid_frames += not valid
+
+    def on_truth(self, msg: pb.TruthBlock) -> None:
+        if self.truth_out is not None:
+            self.truth_out.put(msg)
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        """For a finite source: give subscribers up to `timeout_s` to appear on frames first."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.frames._pub.matching_status.matching:
+                return True
+            time.sleep(0.02)
+        return False
+
+
+def parse_speed(text: str) -> float | None:
+    if text == "max":
+        return None
+    v = float(text.rstrip("xX"))
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"speed must be > 0 or 'max', got {text!r}")
+    return v
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_rig_arg(parser)
+    parser.add_argument("--source", choices=("bus", "udp", "replay"), default="bus",
+                        help="bus: the rig's raw stream; udp: frames from a real controller; "
+                             "replay: an MCAP recording (default: bus)")
+    parser.add_argument("--udp-bind", default="127.0.0.1:47100", metavar="HOST:PORT",
+                        help="where UDP frames arrive (default 127.0.0.1:47100)")
+    parser.add_argument("--reorder-depth", type=int, default=8, help="UDP reorder window, frames")
+    parser.add_argument("--reorder-wait-s", type=float, default=0.05,
+                        help="longest a UDP frame waits for a missing predecessor (s)")
+    parser.add_argument("--replay", metavar="FILE", help="MCAP file to replay (with --source replay)")
+    parser.add_argument("--speed", type=parse_speed, default=1.0, metavar="1|N|max",
+                        help="replay pace: 1 (real time), N times faster, or max")
+    parser.add_argument("--as", dest="as_rig", metavar="RIG_ID", default=None,
+                        help="rig id to publish a replay under (default: the recorded id + '-replay')")
+    parser.add_argument("--wait-subscribers-s", type=float, default=2.0,
+                        help="replay: wait up to this long for a frames subscriber before starting")
+    parser.add_argument("--stuck-window", type=int, default=CheckLimits.stuck_window_samples,
+                        help="samples without change that flag a probe as stuck")
+    add_zenoh_args(parser)
+
+
+def _replay_rig(args) -> tuple[Rig, str]:
+    info, rig_yaml = recording.embedded_of(args.replay)
+    if args.rig is not None:
+        rig = load_rig(args.rig)
+    elif rig_yaml is not None:
+        rig = parse_rig(rig_yaml, f"{args.replay} (embedded rig.yaml)")
+    else:
+        raise SystemExit(f"ambguard daq: {args.replay} embeds no rig.yaml; pass --rig")
+    recorded = info.get("rig_id", rig.rig_id)
+    return rig, keys.validate_name(args.as_rig or f"{recorded}-replay")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if args.source == "replay":
+        if not args.replay:
+            print("ambguard daq: --source replay needs --replay FILE", file=sys.stderr)
+            return 2
+        rig, rig_id = _replay_rig(args)
+    else:
+        rig = load_rig(args.rig)
+        rig_id = rig.rig_id
+    cal = Calibration.from_rig(rig)
+    limits = CheckLimits(stuck_window_samples=args.stuck_window)
+    with session_from_args(args) as session:
+        svc = Service(session, rig_id, SERVICE)
+        svc.install_signal_handlers()
+        source = _make_source(args, session, rig_id)
+        node = DaqNode(svc, cal, source, limits=limits, republish_raw=args.source == "replay")
+        if isinstance(source, ReplaySource):
+            source.on_truth = node.on_truth
+        with svc:
+            print(f"daq: {source.name} source -> {keys.frames(rig_id)}", flush=True)
+            if source.finite:
+                node.wait_for_subscribers(args.wait_subscribers_s)
+            worker = threading.Thread(target=source.run, args=(node.on_raw, svc.stop_event),
+                                      name=f"daq:{source.name}", daemon=True)
+            worker.start()
+            while worker.is_alive() and not svc.stop_event.wait(0.1):
+                pass
+            svc.stop_event.set()
+            worker.join(5.0)
+        print(f"daq: {node.published} frames, {node.core.gaps_total} gaps, counters {node.counters()}",
+              flush=True)
+    return 0
+
+
+def _make_source(args, session: zenoh.Session, rig_id: str) -> Source:
+    if args.source == "bus":
+        return BusSource(session, rig_id)
+    if args.source == "udp":
+        host, _, port = args.udp_bind.rpartition(":")
+        return UdpSource(rig_id, host or "127.0.0.1", int(port),
+                         window=ReorderWindow(depth=args.reorder_depth, max_wait_s=args.reorder_wait_s))
+    return ReplaySource(args.replay, rig_id, args.speed)

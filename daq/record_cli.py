@@ -1,0 +1,177 @@
+"""`ambguard record`: the recorder process. Subscribes to every recorded topic of a rig, decodes
+strictly, writes the original payloads to rotating MCAP files (daq.recording), publishes Health.
+
+Its own process so that a failure of daq never stops the recording and vice versa. The Zenoh
+callbacks only enqueue (a slow callback would throttle publishers, DESIGN.md); one writer thread
+owns the MCAP file. A write failure (full disk, unwritable folder) stops the recorder with exit
+status 3 and a message on stderr: silence would lose data unnoticed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from ambguard.config import add_rig_arg, load_rig, rig_text
+from bus import ambguard_pb2 as pb
+from bus import codec, keys, registry
+from bus.service import Service
+from bus.session import add_zenoh_args, session_from_args
+from bus.subscriber import RateLimitedLogger
+from daq.calibration import Calibration
+from daq.recording import Embedded, RecorderError, RotatingRecorder
+
+log = logging.getLogger("daq.record")
+SERVICE = "record"
+EXIT_WRITE_FAILED = 3
+
+
+def recorded_subscriptions(rig_id: str) -> list[tuple[str, type]]:
+    """(key expression, message type) of every topic the registry marks recorded."""
+    subs = [(t.key(rig_id), t.msg_type) for t in registry.TOPICS.values() if t.recorded]
+    if registry.HEALTH_TOPIC.recorded:
+        subs.append((registry.HEALTH_TOPIC.key(rig_id), pb.Health))
+    return subs
+
+
+class Recorder:
+    """Bus -> queue -> writer thread -> RotatingRecorder. Counters for Health."""
+
+    def __init__(self, session: zenoh.Session, rig_id: str, writer: RotatingRecorder, *,
+                 queue_capacity: int = 20_000):
+        self.session = session
+        self.rig_id = rig_id
+        self.writer = writer
+        self.q: queue.Queue = queue.Queue(queue_capacity)
+        self.counters = {"received": 0, "written": 0, "decode_errors": 0, "queue_overflows": 0,
+                         "gaps": 0}
+        from bus.subscriber import SequenceTracker
+        self.sequences = SequenceTracker()
+        self.error: RecorderError | None = None
+        self.rlog = RateLimitedLogger(log)
+        self._subs = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="record-writer", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+        for key, mt in recorded_subscriptions(self.rig_id):
+            self._subs.append(self.session.declare_subscriber(key, self._callback(mt)))
+
+    def _callback(self, mt):
+        q, counters = self.q, self.counters
+
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                q.put_nowait((str(sample.key_expr), mt, sample.payload.to_bytes(), time.time_ns()))
+            except queue.Full:
+                counters["queue_overflows"] += 1
+        return cb
+
+    def _run(self) -> None:
+        try:
+            while not (self._stop.is_set() and self.q.empty()):
+                try:
+                    key, mt, payload, t_ns = self.q.get(timeout=0.1)
+                except queue.Empty:
+                    self.writer.tick()
+                    continue
+                self.counters["received"] += 1
+                try:
+                    msg = codec.decode(mt, payload, rig_id=self.rig_id)
+                except codec.DecodeError as e:
+                    self.counters["decode_errors"] += 1
+                    self.rlog.warning(f"decode:{key}", "not recorded, decode error on %s: %s", key, e)
+                    self.writer.tick()
+                    continue
+                h = msg.header
+                self.counters["gaps"] += self.sequences.update(f"{key}|{h.producer}", h.sequence)
+                self.writer.write(key, msg, payload, t_ns)
+                self.counters["written"] += 1
+        except RecorderError as e:
+            self.error = e
+            log.critical("recorder stopped: %s", e)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Undeclare inputs, drain the queue into the file, finish it (renamed to .mcap)."""
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except zenoh.ZError:
+                pass
+        self._stop.set()
+        self._thread.join(30.0)
+        if self.error is None:
+            try:
+                self.writer.close(reason)
+            except RecorderError as e:
+                self.error = e
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_rig_arg(parser)
+    parser.add_argument("--rig-id", default=None,
+                        help="record this rig id instead of the YAML's (e.g. a replay: <id>-replay)")
+    parser.add_argument("-o", "--out", default="recordings", metavar="DIR",
+                        help="root folder; each run gets its own folder in it (default: ./recordings)")
+    parser.add_argument("--rotate-mb", type=float, default=256.0, help="start a new file after this size (MB)")
+    parser.add_argument("--rotate-s", type=float, default=600.0, help="start a new file after this time (s)")
+    parser.add_argument("--flush-s", type=float, default=0.5,
+                        help="close a chunk and fsync at least this often (s); bounds the loss on a kill")
+    parser.add_argument("--retain-gb", type=float, default=None,
+                        help="delete the oldest files beyond this total (GB), never one holding contact")
+    parser.add_argument("--retain-days", type=float, default=None,
+                        help="delete files older than this (days), never one holding contact")
+    parser.add_argument("--duration-s", type=float, default=None, help="stop after this time (s)")
+    add_zenoh_args(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    rig = load_rig(args.rig)
+    rig_id = keys.validate_name(args.rig_id or rig.rig_id)
+    if not 0 < args.flush_s <= 1.0:
+        print("ambguard record: --flush-s must be in (0, 1] s (at most one second may be lost)", file=sys.stderr)
+        return 2
+    embedded = Embedded(rig_id, rig.kind, rig_text(rig), Calibration.from_rig(rig).to_json())
+    try:
+        writer = RotatingRecorder(
+            Path(args.out), embedded, rotate_bytes=int(args.rotate_mb * 2**20), rotate_s=args.rotate_s,
+            flush_interval_s=args.flush_s,
+            max_total_bytes=None if args.retain_gb is None else int(args.retain_gb * 2**30),
+            max_age_s=None if args.retain_days is None else args.retain_days * 86400.0)
+    except RecorderError as e:
+        print(f"ambguard record: {e}", file=sys.stderr)
+        return EXIT_WRITE_FAILED
+    with session_from_args(args) as session:
+        svc = Service(session, rig_id, SERVICE)
+        svc.install_signal_handlers()
+        rec = Recorder(session, rig_id, writer)
+        svc.all_counters = lambda: dict(rec.counters)  # the recorder's own counters, not a subscriber's
+        with svc:
+            rec.start()
+            print(f"recording {rig_id} into {writer.run_dir}", flush=True)
+            deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
+            while not svc.stop_event.wait(0.2):
+                if not rec.alive:
+                    break
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+            rec.stop("stopped")
+    if rec.error is not None:
+        print(f"ambguard record: FAILED: {rec.error}", file=sys.stderr)
+        return EXIT_WRITE_FAILED
+    print(f"recorded {rec.counters['written']} messages into {len(writer.finished)} file(s) in "
+          f"{writer.run_dir}", flush=True)
+    return 0

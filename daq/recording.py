@@ -1,0 +1,529 @@
+"""MCAP recordings: the file layout (topics, protobuf schemas, embedded rig/calibration/versions),
+a rotating writer that loses at most one flush interval when killed, retention, salvage of a file
+whose writer died, and the summary that `ambguard info` prints.
+
+Layout of a recording (see README.md, "Recordings"):
+- one MCAP channel per bus key expression (topic = the Zenoh key, e.g. `ambguard/paper-rig/raw`),
+  message encoding `protobuf`, schema `ambguard.v1.<Type>` holding the FileDescriptorSet, so the
+  file decodes without our code (Foxglove, mcap CLI, Rerun);
+- metadata `ambguard` (software, schema and library versions, rig id and kind, file index, start
+  time), `ambguard.calibration` (the calibration as JSON) at the start of the file, outside any
+  chunk, so a salvaged file keeps them; `ambguard.contents` (counts, contact events) at the end;
+- attachments `rig.yaml`, `calibration.json`, `ambguard.proto`: a replay needs nothing else.
+
+A file in progress is `<name>.mcap.active`; it is renamed to `<name>.mcap` once finished.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import errno
+import json
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from importlib import metadata as _md
+from pathlib import Path
+
+import numpy as np
+from google.protobuf.message import Message
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Metadata, Schema
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+
+import ambguard
+from bus import ambguard_pb2 as pb
+from bus import codec
+from bus.subscriber import SequenceTracker
+
+log = logging.getLogger("daq.recording")
+
+ACTIVE_SUFFIX = ".mcap.active"
+DONE_SUFFIX = ".mcap"
+META_INFO = "ambguard"
+META_CALIBRATION = "ambguard.calibration"
+META_CONTENTS = "ambguard.contents"
+META_RECOVERED = "ambguard.recovered"
+ATTACH_RIG = "rig.yaml"
+ATTACH_CALIBRATION = "calibration.json"
+ATTACH_PROTO = "ambguard.proto"
+CONTACT_KINDS = frozenset({pb.EVENT_KIND_CONTACT_START, pb.EVENT_KIND_PERSISTENT_CONTACT_ALARM})
+TYPES_BY_SCHEMA: dict[str, type[Message]] = {t.DESCRIPTOR.full_name: t for t in codec.MESSAGE_TYPES}
+
+
+class RecorderError(RuntimeError):
+    """The recorder cannot write (full disk, unwritable folder): fatal and loud."""
+
+
+def _version(dist: str) -> str:
+    try:
+        return _md.version(dist)
+    except _md.PackageNotFoundError:
+        return "unknown"
+
+
+def software_versions() -> dict[str, str]:
+    return {
+        "ambguard_version": ambguard.__version__,
+        "bus_schema_version": str(codec.SCHEMA_VERSION),
+        "proto_package": pb.DESCRIPTOR.package,
+        "protobuf_version": _version("protobuf"),
+        "mcap_version": _version("mcap"),
+        "zenoh_version": _version("eclipse-zenoh"),
+    }
+
+
+def _proto_text() -> str:
+    p = Path(codec.__file__).with_name("ambguard.proto")
+    return p.read_text(encoding="utf-8") if p.exists() else ""
+
+
+def _utc_stamp(t_s: float) -> str:
+    return _dt.datetime.fromtimestamp(t_s, _dt.UTC).strftime("%Y%m%dT%H%M%S")
+
+
+def _loud(e: OSError, what: str) -> RecorderError:
+    hint = {errno.ENOSPC: "disk full", errno.EACCES: "permission denied", errno.EROFS: "read-only",
+            errno.EDQUOT: "quota exceeded"}.get(e.errno or 0, e.strerror or str(e))
+    return RecorderError(f"cannot {what}: {hint} ({e})")
+
+
+# ---------------------------------------------------------------------------------------------
+# writing
+
+
+@dataclass
+class Embedded:
+    """What every file of a recording carries so that a replay needs nothing else."""
+
+    rig_id: str
+    rig_kind: str
+    rig_yaml: str
+    calibration_json: str
+
+
+class McapFile:
+    """One MCAP file being written: schemas/channels registered on first use, flushed (chunk
+    closed, OS buffer written, fsync) by `flush()`. Stats for the end-of-file summary."""
+
+    def __init__(self, path: Path, embedded: Embedded, file_index: int, chunk_size: int):
+        self.path = path
+        self.opened_s = time.time()
+        try:
+            self._fh = open(path, "xb")  # noqa: SIM115 - closed in finish()
+        except OSError as e:
+            raise _loud(e, f"create {path}") from None
+        self._w = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._schemas: dict[type[Message], int] = {}
+        self._channels: dict[str, int] = {}
+        self.messages = 0
+        self.contact_events = 0
+        self.counts: dict[str, int] = {}
+        self.first_ns = 0
+        self.last_ns = 0
+        try:
+            self._w.start(profile="", library=f"ambguard-record/{ambguard.__version__}")
+            now_ns = time.time_ns()
+            self._w.add_metadata(META_INFO, {
+                **software_versions(), "rig_id": embedded.rig_id, "rig_kind": embedded.rig_kind,
+                "file_index": str(file_index), "started_utc": _utc_stamp(self.opened_s),
+                "file_name": path.name.removesuffix(ACTIVE_SUFFIX) + DONE_SUFFIX})
+            self._w.add_metadata(META_CALIBRATION, {"json": embedded.calibration_json})
+            self._w.add_attachment(now_ns, now_ns, ATTACH_RIG, "application/yaml",
+                                   embedded.rig_yaml.encode("utf-8"))
+            self._w.add_attachment(now_ns, now_ns, ATTACH_CALIBRATION, "application/json",
+                                   embedded.calibration_json.encode("utf-8"))
+            self._w.add_attachment(now_ns, now_ns, ATTACH_PROTO, "text/plain", _proto_text().encode("utf-8"))
+            self.flush()
+        except OSError as e:
+            raise _loud(e, f"write {path}") from None
+
+    def _channel(self, topic: str, msg_type: type[Message]) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(msg_type)
+            if sid is None:
+                sid = self._schemas[msg_type] = self._w.register_schema(
+                    msg_type.DESCRIPTOR.full_name, "protobuf",
+                    build_file_descriptor_set(msg_type).SerializeToString())
+            cid = self._channels[topic] = self._w.register_channel(topic, "protobuf", sid)
+        return cid
+
+    def write(self, topic: str, msg_type: type[Message], payload: bytes, log_time_ns: int,
+              publish_time_ns: int, sequence: int) -> None:
+        try:
+            cid = self._channel(topic, msg_type)
+            self._w.add_message(cid, log_time_ns, payload, publish_time_ns, sequence & 0xFFFFFFFF)
+        except OSError as e:
+            raise _loud(e, f"write {self.path}") from None
+        if not self.messages:
+            self.first_ns = log_time_ns
+        self.last_ns = max(self.last_ns, log_time_ns)
+        self.messages += 1
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def flush(self) -> None:
+        try:
+            self._w.flush()
+            os.fsync(self._fh.fileno())
+        except OSError as e:
+            raise _loud(e, f"write {self.path}") from None
+
+    @property
+    def size_bytes(self) -> int:
+        return self._fh.tell()
+
+    def finish(self, end_reason: str) -> Path:
+        """Write the contents summary and the MCAP summary section, close, rename to `.mcap`."""
+        done = self.path.with_name(self.path.name.removesuffix(ACTIVE_SUFFIX) + DONE_SUFFIX)
+        try:
+            self._w.add_metadata(META_CONTENTS, {
+                "messages": str(self.messages), "contact_events": str(self.contact_events),
+                "counts": json.dumps(self.counts), "first_log_time_ns": str(self.first_ns),
+                "last_log_time_ns": str(self.last_ns), "end_reason": end_reason})
+            self._w.finish()
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()
+            os.replace(self.path, done)
+        except OSError as e:
+            raise _loud(e, f"finish {self.path}") from None
+        return done
+
+
+@dataclass
+class RecFile:
+    path: Path
+    size_bytes: int
+    mtime_s: float
+    contact: bool
+
+
+def plan_retention(files: list[RecFile], max_total_bytes: int | None, max_age_s: float | None,
+                   now_s: float) -> list[Path]:
+    """Which finished files to delete, oldest first, so the total stays within `max_total_bytes`
+    and none is older than `max_age_s`. Files holding a contact event are never deleted (they
+    still count toward the total). Pure."""
+    total = sum(f.size_bytes for f in files)
+    out = []
+    for f in sorted(files, key=lambda f: f.mtime_s):
+        if f.contact:
+            continue
+        too_old = max_age_s is not None and now_s - f.mtime_s > max_age_s
+        too_big = max_total_bytes is not None and total > max_total_bytes
+        if too_old or too_big:
+            out.append(f.path)
+            total -= f.size_bytes
+    return out
+
+
+def file_holds_contact(path: Path) -> bool:
+    """From the file's `ambguard.contents` metadata; an unreadable or unsummarised file counts as
+    holding contact (retention must never guess a file away)."""
+    try:
+        with open(path, "rb") as fh:
+            for m in make_reader(fh).iter_metadata():
+                if m.name == META_CONTENTS:
+                    return int(m.metadata.get("contact_events", "1")) > 0
+    except (McapError, OSError, ValueError, EOFError, AssertionError):
+        pass
+    return True
+
+
+class RotatingRecorder:
+    """Writes messages into `<root>/<run>/<rig>-<utc>-<NNNN>.mcap.active`, rotating by size or
+    time, flushing at least every `flush_interval_s`, applying retention over `root` after each
+    rotation. Single-threaded: call from one writer thread. Raises RecorderError on I/O failure."""
+
+    def __init__(self, root: Path, embedded: Embedded, *, rotate_bytes: int = 256 * 2**20,
+                 rotate_s: float = 600.0, flush_interval_s: float = 0.5,
+                 max_total_bytes: int | None = None, max_age_s: float | None = None,
+                 chunk_size: int = 4 * 2**20, clock: Callable[[], float] = time.monotonic):
+        self.root = Path(root)
+        self.embedded = embedded
+        self.rotate_bytes = rotate_bytes
+        self.rotate_s = rotate_s
+        self.flush_interval_s = flush_interval_s
+        self.max_total_bytes = max_total_bytes
+        self.max_age_s = max_age_s
+        self.chunk_size = chunk_size
+        self.clock = clock
+        self.run_dir = self.root / f"run-{_utc_stamp(time.time())}Z-{embedded.rig_id}"
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=False)
+        except FileExistsError:
+            self.run_dir = self.root / f"run-{_utc_stamp(time.time())}Z-{embedded.rig_id}-{os.getpid()}"
+            self._mkdir()
+        except OSError as e:
+            raise _loud(e, f"create run folder {self.run_dir}") from None
+        self.file_index = 0
+        self.finished: list[Path] = []
+        self.deleted: list[Path] = []
+        self.totals: dict[str, int] = {"messages": 0, "files": 0, "contact_events": 0}
+        self._contact_cache: dict[Path, bool] = {}
+        self._file: McapFile | None = None
+        self._opened_at = 0.0
+        self._last_flush = 0.0
+        self._open()
+
+    def _mkdir(self) -> None:
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=False)
+        except OSError as e:
+            raise _loud(e, f"create run folder {self.run_dir}") from None
+
+    def _open(self) -> None:
+        self.file_index += 1
+        name = f"{self.embedded.rig_id}-{_utc_stamp(time.time())}-{self.file_index:04d}{ACTIVE_SUFFIX}"
+        self._file = McapFile(self.run_dir / name, self.embedded, self.file_index, self.chunk_size)
+        self._opened_at = self._last_flush = self.clock()
+        self.totals["files"] += 1
+
+    @property
+    def current(self) -> McapFile | None:
+        return self._file
+
+    def write(self, topic: str, msg: Message, payload: bytes, log_time_ns: int) -> None:
+        f = self._file
+        assert f is not None, "recorder closed"
+        h = msg.header
+        f.write(topic, type(msg), payload, log_time_ns, h.wall_time_ns, h.sequence)
+        self.totals["messages"] += 1
+        if type(msg) is pb.Event and msg.kind in CONTACT_KINDS:
+            f.contact_events += 1
+            self.totals["contact_events"] += 1
+        self.tick()
+
+    def tick(self) -> None:
+        """Flush and rotate when due; call at least every few hundred ms even without data."""
+        now = self.clock()
+        f = self._file
+        if f is None:
+            return
+        if now - self._last_flush >= self.flush_interval_s:
+            f.flush()
+            self._last_flush = now
+        if f.messages and (f.size_bytes >= self.rotate_bytes or now - self._opened_at >= self.rotate_s):
+            self.rotate()
+
+    def rotate(self) -> None:
+        self._finish("rotated")
+        self._open()
+        self.apply_retention()
+
+    def _finish(self, reason: str) -> None:
+        if self._file is not None:
+            done = self._file.finish(reason)
+            self._contact_cache[done] = self._file.contact_events > 0
+            self.finished.append(done)
+            self._file = None
+
+    def close(self, reason: str = "stopped") -> None:
+        self._finish(reason)
+        self.apply_retention()
+
+    def apply_retention(self) -> list[Path]:
+        if self.max_total_bytes is None and self.max_age_s is None:
+            return []
+        files = []
+        for p in self.root.glob(f"*/*{DONE_SUFFIX}"):
+            try:
+                st = p.stat()
+            except OSError:
+                continue
+            contact = self._contact_cache.get(p)
+            if contact is None:
+                contact = self._contact_cache[p] = file_holds_contact(p)
+            files.append(RecFile(p, st.st_size, st.st_mtime, contact))
+        doomed = plan_retention(files, self.max_total_bytes, self.max_age_s, time.time())
+        for p in doomed:
+            try:
+                p.unlink()
+                self.deleted.append(p)
+                log.info("retention: deleted %s", p)
+            except OSError as e:
+                log.warning("retention: cannot delete %s: %s", p, e)
+        protected = sum(f.size_bytes for f in files if f.contact)
+        if self.max_total_bytes is not None and protected > self.max_total_bytes:
+            log.warning("retention: files holding contact events alone take %d bytes, over the %d limit; "
+                        "they are kept", protected, self.max_total_bytes)
+        return doomed
+
+
+# ---------------------------------------------------------------------------------------------
+# reading (tolerant of a writer that died)
+
+
+@dataclass
+class Salvage:
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: list[McapMessage] = field(default_factory=list)
+    metadata: list[Metadata] = field(default_factory=list)
+    attachments: list[Attachment] = field(default_factory=list)
+    complete: bool = False        # the footer was reached
+    error: str | None = None      # what stopped the read, if anything
+
+
+def read_tolerant(path: str | Path, on_message: Callable[[McapMessage, Channel, Schema], None] | None = None,
+                  keep_messages: bool = True) -> Salvage:
+    """Read records in file order (chunk by chunk, CRCs checked) until the end or the damage."""
+    out = Salvage()
+    try:
+        with open(path, "rb") as fh:
+            for rec in StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30).records:
+                if isinstance(rec, Schema):
+                    out.schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    out.channels[rec.id] = rec
+                elif isinstance(rec, McapMessage):
+                    if keep_messages:
+                        out.messages.append(rec)
+                    if on_message is not None:
+                        ch = out.channels[rec.channel_id]
+                        on_message(rec, ch, out.schemas[ch.schema_id])
+                elif isinstance(rec, Metadata):
+                    out.metadata.append(rec)
+                elif isinstance(rec, Attachment):
+                    out.attachments.append(rec)
+            out.complete = True
+    except (McapError, EOFError, ValueError, KeyError, AssertionError, OSError) as e:
+        # the mcap library raises several types on a truncated or corrupt tail
+        out.error = f"{type(e).__name__}: {e}"
+    except Exception as e:  # zstd/struct errors on a torn chunk: still only damage, never a crash
+        out.error = f"{type(e).__name__}: {e}"
+    return out
+
+
+def recover(src: str | Path, dst: str | Path) -> dict:
+    """Rewrite what is readable of `src` (up to the damage) as a valid, finished MCAP at `dst`."""
+    s = read_tolerant(src)
+    if not s.schemas and not s.messages and not s.metadata:
+        raise RecorderError(f"{src}: nothing recoverable ({s.error})")
+    dst = Path(dst)
+    with open(dst, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(profile="", library=f"ambguard-recover/{ambguard.__version__}")
+        for m in s.metadata:
+            if m.name != META_CONTENTS:
+                w.add_metadata(m.name, dict(m.metadata))
+        for a in s.attachments:
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        sid = {old: w.register_schema(sc.name, sc.encoding, sc.data) for old, sc in s.schemas.items()}
+        cid = {old: w.register_channel(ch.topic, ch.message_encoding, sid[ch.schema_id], dict(ch.metadata))
+               for old, ch in s.channels.items() if ch.schema_id in sid}
+        counts: dict[str, int] = {}
+        contact = 0
+        for m in s.messages:
+            if m.channel_id not in cid:
+                continue
+            w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+            ch = s.channels[m.channel_id]
+            counts[ch.topic] = counts.get(ch.topic, 0) + 1
+            if s.schemas[ch.schema_id].name == pb.Event.DESCRIPTOR.full_name:
+                ev = pb.Event()
+                try:
+                    ev.ParseFromString(m.data)
+                    contact += ev.kind in CONTACT_KINDS
+                except Exception:  # a message we cannot parse stays in the file, uncounted
+                    pass
+        last = max((m.log_time for m in s.messages), default=0)
+        first = min((m.log_time for m in s.messages), default=0)
+        report = {"source": str(src), "messages": len(s.messages), "complete": s.complete,
+                  "stopped_by": s.error or "", "last_log_time_ns": last}
+        w.add_metadata(META_RECOVERED, {k: str(v) for k, v in report.items()})
+        w.add_metadata(META_CONTENTS, {
+            "messages": str(len(s.messages)), "contact_events": str(contact), "counts": json.dumps(counts),
+            "first_log_time_ns": str(first), "last_log_time_ns": str(last), "end_reason": "recovered"})
+        w.finish()
+    return report
+
+
+def embedded_of(path: str | Path) -> tuple[dict[str, str], str | None]:
+    """The `ambguard` metadata and the embedded rig YAML of a recording (tolerant read)."""
+    s = read_tolerant(path, keep_messages=False)
+    info = next((dict(m.metadata) for m in s.metadata if m.name == META_INFO), {})
+    rig = next((a.data.decode("utf-8") for a in s.attachments if a.name == ATTACH_RIG), None)
+    return info, rig
+
+
+def iter_messages(path: str | Path) -> Iterator[tuple[str, type[Message] | None, McapMessage]]:
+    """(topic, bus message type or None, record) in file order; stops quietly at damage."""
+    s = read_tolerant(path)
+    for m in s.messages:
+        ch = s.channels[m.channel_id]
+        yield ch.topic, TYPES_BY_SCHEMA.get(s.schemas[ch.schema_id].name), m
+
+
+# ---------------------------------------------------------------------------------------------
+# summary for `ambguard info`
+
+
+def summarize(path: str | Path) -> dict:
+    """Span, channels, counts, sequence gaps and sensor faults of a recording (finished or not)."""
+    topics: dict[str, dict] = {}
+    seq = SequenceTracker()
+    dup: dict[str, int] = {}
+    seen_last: dict[str, int] = {}
+    faults: dict[str, dict[str, int]] = {}
+    src_span = [float("inf"), float("-inf")]
+    decode_errors = 0
+
+    def on_message(m: McapMessage, ch: Channel, sc: Schema):
+        nonlocal decode_errors
+        t = topics.setdefault(ch.topic, {"schema": sc.name, "encoding": ch.message_encoding, "messages": 0,
+                                         "gaps": 0, "first_log_time_ns": m.log_time})
+        t["messages"] += 1
+        t["last_log_time_ns"] = m.log_time
+        mt = TYPES_BY_SCHEMA.get(sc.name)
+        if mt is None:
+            return
+        try:
+            msg = codec.decode(mt, m.data)
+        except codec.DecodeError:
+            decode_errors += 1
+            return
+        h = msg.header
+        stream = f"{ch.topic}|{h.producer}@{h.rig_id}"
+        if seen_last.get(stream) == h.sequence:
+            dup[ch.topic] = dup.get(ch.topic, 0) + 1
+        seen_last[stream] = h.sequence
+        t["gaps"] += seq.update(stream, h.sequence)
+        if mt in (pb.RawBlock, pb.FrameBlock, pb.TruthBlock):
+            src_span[0] = min(src_span[0], h.source_time_s)
+            src_span[1] = max(src_span[1], h.source_time_s + msg.n_samples / msg.sample_rate_hz)
+        if mt is pb.FrameBlock:
+            fm = np.asarray(msg.channel_faults, dtype=np.uint32)
+            for i in np.flatnonzero(fm):
+                per = faults.setdefault(msg.channel_names[i], {})
+                for bit, name in ((codec.FAULT_OUT_OF_RANGE, "out_of_range"), (codec.FAULT_STUCK, "stuck"),
+                                  (codec.FAULT_NAN, "nan_or_withheld"), (codec.FAULT_DROPOUT, "dropout")):
+                    if fm[i] & bit:
+                        per[name] = per.get(name, 0) + 1
+
+    s = read_tolerant(path, on_message=on_message, keep_messages=False)
+    first = min((t["first_log_time_ns"] for t in topics.values()), default=0)
+    last = max((t.get("last_log_time_ns", 0) for t in topics.values()), default=0)
+    for name, d in dup.items():
+        topics[name]["duplicates"] = d
+    return {
+        "file": str(path),
+        "complete": s.complete,
+        "damage": s.error,
+        "span": {"first_log_time_ns": first, "last_log_time_ns": last,
+                 "duration_s": (last - first) / 1e9 if topics else 0.0,
+                 "source_time_s": [src_span[0], src_span[1]] if src_span[0] <= src_span[1] else None},
+        "topics": topics,
+        "messages": sum(t["messages"] for t in topics.values()),
+        "sequence_gaps": seq.total_gaps,
+        "decode_errors": decode_errors,
+        "sensor_faults": faults,
+        "metadata": {m.name: dict(m.metadata) for m in s.metadata if m.name != META_CALIBRATION},
+        "attachments": [{"name": a.name, "media_type": a.media_type, "bytes": len(a.data)} for a in s.attachments],
+    }
