@@ -1,0 +1,305 @@
+"""The compiled 10 kHz loop: sensors, PID (pid.py's law), PSSC/SMC inputs, shock, Eq. 2 AMBs, TDB contact, exponential steps.
+
+One call advances a whole block of control samples; every piece of state lives in arrays owned by
+the caller (sim_rig.simulator.Simulator) so that blocks chain exactly.
+
+Per control sample k (t_k = t0 + k·Ts):
+  1. probe volts from the state at t_k (+ the caller's seeded noise), keyphasor, truth channels;
+  2. control: axis displacement from the AMB-plane probes, SMC estimator output added to it,
+     PID law of sim_rig.pid, + PSSC phasor + shock half-sine, clip at ±limit, held (ZOH) to t_{k+1};
+  3. n_sub exponential steps, each a predictor–corrector on the nonlinear forces (AMB remainder
+     beyond the linearised negative stiffness, contact, unbalance, gravity, transient term).
+Contact (Eqs. 3–5): penetration δ = |r − r_b| − clearance; f_n = k δ^n + c δ̇ (≥ 0); friction
+opposes the slip velocity v_r = Ω·R + v_t at the contact point: the tangential force along
+(sin α, −cos α) is f_t = μ f_n tanh(v_r/v_s), so f_t/f_n → +μ in forward rub as in Eqs. 16–17
+(Eq. 4's minus sign belongs to the paper's opposite tangent convention). The bushing is massless
+(support stiffness in series with the contact stiffness), so ẋ_b = ẏ_b = 0 in Eq. 5.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Index of the scalar state vector `st`.
+T, PHI, SPEED, SETPOINT, RAMP, UNB_RAMP_S, SHOCK_T0, SHOCK_ARMED, SHOCK_ARM_T, SHOCK_PHASE, \
+    SHOCK_AMP, SHOCK_DUR, PSSC_ON, SMC_ON, SMC_EPS, KP_WIDTH, UNB_ME, UNB_PHASE, T_START = range(19)
+N_ST = 19
+
+N_RAW = 14
+N_TRUTH = 29
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _amb_force(gamma, ic, kf, ks, gap, bias):
+    ip = bias + ic
+    im = bias - ic
+    return (kf / ks) * (math.tanh(ks * ip * ip) / ((gap - gamma) * (gap - gamma))
+                        - math.tanh(ks * im * im) / ((gap + gamma) * (gap + gamma)))
+
+
+@njit(cache=True, fastmath=True)
+def _forces(s, n, P, fg_r, Kst_r, phidot, phiddot, phi, unb_scale, cur, ambp, kx, axis_u,
+            tdb_c, tdb_p, shaft_r, fmod, nod, rec):
+    """Modal force vector fmod (n) at modal state s; nodal forces in nod (12); contact truth in rec (3, 4)."""
+    for r in range(12):
+        nod[r] = 0.0
+    # AMBs: Eq. 2 along each axis minus the linear negative stiffness already in A.
+    kf, ks, gap, bias = ambp[0], ambp[1], ambp[2], ambp[3]
+    for b in range(2):
+        x = 0.0
+        y = 0.0
+        for j in range(n):
+            x += P[2 * b, j] * s[j]
+            y += P[2 * b + 1, j] * s[j]
+        for a in range(2):
+            ax = 2 * b + a
+            ux = axis_u[ax, 0]
+            uy = axis_u[ax, 1]
+            g = ux * x + uy * y
+            f = _amb_force(g, cur[ax], kf, ks, gap, bias) - kx[ax] * g
+            nod[2 * b] += f * ux
+            nod[2 * b + 1] += f * uy
+    # TDBs.
+    for i in range(3):
+        rx = 4 + 2 * i
+        x = 0.0
+        y = 0.0
+        vx = 0.0
+        vy = 0.0
+        for j in range(n):
+            x += P[rx, j] * s[j]
+            y += P[rx + 1, j] * s[j]
+            vx += P[rx, j] * s[n + j]
+            vy += P[rx + 1, j] * s[n + j]
+        dx = x - tdb_c[i, 0]
+        dy = y - tdb_c[i, 1]
+        r = math.sqrt(dx * dx + dy * dy)
+        delta = r - tdb_p[i, 0]
+        fn = 0.0
+        ft = 0.0
+        if delta > 0.0:
+            ca = dx / r
+            sa = dy / r
+            ddelta = ca * vx + sa * vy
+            fn = tdb_p[i, 1] * delta ** tdb_p[i, 5] + tdb_p[i, 2] * ddelta
+            if fn < 0.0:
+                fn = 0.0
+            vt = vy * ca - vx * sa
+            vr = phidot * shaft_r + vt
+            ft = tdb_p[i, 3] * fn * math.tanh(vr / tdb_p[i, 4])
+            nod[rx] += -ca * fn + sa * ft
+            nod[rx + 1] += -sa * fn - ca * ft
+        else:
+            delta = 0.0
+        rec[i, 0] = dx
+        rec[i, 1] = dy
+        rec[i, 2] = delta
+        rec[i, 3] = fn
+        rec[i, 4] = ft
+    # Unbalance, Eq. 6, scaled by the start-up ramp.
+    me = unb_scale
+    cp = math.cos(phi)
+    sp = math.sin(phi)
+    nod[10] += me * (phidot * phidot * cp + phiddot * sp)
+    nod[11] += me * (phidot * phidot * sp - phiddot * cp)
+    for j in range(n):
+        acc = fg_r[j]
+        for r in range(12):
+            acc += P[r, j] * nod[r]
+        fmod[j] = acc
+    if phiddot != 0.0:
+        # Transient term of Eq. 7 (φ̈·Kst·q) moved to the right-hand side.
+        for j in range(n):
+            acc = 0.0
+            for l in range(n):
+                acc += Kst_r[j, l] * s[l]
+            fmod[j] -= phiddot * acc
+
+
+@njit(cache=True, fastmath=True)
+def run_block(nsamp, n_sub, ts, st, s, fprev, E_tab, G0_tab, G1_tab, dspeed_hz, P, fg_r, Kst_r,
+              ambp, kx, axis_u, ilim, pidc, ctrl_T, amb_plane, pid_state, smc_state,
+              pssc_amp, pssc_phase, shock_dir, probe_u, plane_static, sens, offset, noise,
+              tdb_c, tdb_p, shaft_r, raw, truth):
+    n = P.shape[1]
+    S = 2 * n
+    h = ts / n_sub
+    twopi = 2.0 * math.pi
+    cur = np.zeros(4)
+    nod = np.zeros(12)
+    rec = np.zeros((3, 5))
+    f0 = np.zeros(n)
+    f1 = np.zeros(n)
+    base = np.zeros(S)
+    sp = np.zeros(S)
+    sa = np.zeros(S)
+    sb = np.zeros(S)
+    kp, ki_ts, d_pole, d_gain = pidc[0], pidc[1], pidc[2], pidc[3]
+    for k in range(nsamp):
+        t = st[T]
+        phi = st[PHI]
+        s0 = st[SPEED]
+        # Speed follows its set-point at the commanded ramp (frequency converter).
+        s1 = s0
+        if st[SETPOINT] > s0:
+            s1 = min(st[SETPOINT], s0 + st[RAMP] * ts)
+        elif st[SETPOINT] < s0:
+            s1 = max(st[SETPOINT], s0 - st[RAMP] * ts)
+        phiddot = twopi * (s1 - s0) / ts
+        # ---- 1. sensors and truth at t_k
+        for pl in range(4):
+            x = 0.0
+            y = 0.0
+            for j in range(n):
+                x += P[12 + 2 * pl, j] * s[j]
+                y += P[13 + 2 * pl, j] * s[j]
+            x -= plane_static[pl, 0]
+            y -= plane_static[pl, 1]
+            truth[15 + 2 * pl, k] = x
+            truth[16 + 2 * pl, k] = y
+            for pr in range(2):
+                p = 2 * pl + pr
+                raw[p, k] = offset + sens * (probe_u[p, 0] * x + probe_u[p, 1] * y) + noise[p, k]
+        # ---- 2. controller
+        kphi = phi % twopi
+        # Shock: armed commands fire when the rotor angle passes the requested keyphasor phase.
+        if st[SHOCK_ARMED] > 0.5 and t >= st[SHOCK_ARM_T] - 1e-12:
+            prev = phi - twopi * s0 * ts
+            if s0 <= 0.0 or math.floor((phi - st[SHOCK_PHASE]) / twopi) > math.floor((prev - st[SHOCK_PHASE]) / twopi):
+                st[SHOCK_T0] = t
+                st[SHOCK_ARMED] = 0.0
+        ishock = 0.0
+        if st[SHOCK_T0] == st[SHOCK_T0]:
+            tr = t - st[SHOCK_T0]
+            if 0.0 <= tr < st[SHOCK_DUR]:
+                ishock = st[SHOCK_AMP] * math.sin(math.pi * tr / st[SHOCK_DUR])
+        w0 = twopi * s0
+        for b in range(2):
+            pl = amb_plane[b]
+            mA = (raw[2 * pl, k] - offset) / sens
+            mB = (raw[2 * pl + 1, k] - offset) / sens
+            for a in range(2):
+                ax = 2 * b + a
+                yk = ctrl_T[b, a, 0] * mA + ctrl_T[b, a, 1] * mB
+                if st[SMC_ON] > 0.5:
+                    # Eq. 19 by Tustin: H(z) = b0(1 − z⁻²)/(a0 + a1 z⁻¹ + a2 z⁻²), direct form II transposed.
+                    K2 = 2.0 / ts
+                    eps = st[SMC_EPS]
+                    a0 = K2 * K2 + eps * K2 + w0 * w0
+                    a1 = (2.0 * w0 * w0 - 2.0 * K2 * K2) / a0
+                    a2 = (K2 * K2 - eps * K2 + w0 * w0) / a0
+                    b0 = eps * K2 / a0
+                    e = b0 * yk + smc_state[ax, 0]
+                    smc_state[ax, 0] = -a1 * e + smc_state[ax, 1]
+                    smc_state[ax, 1] = -b0 * yk - a2 * e
+                    yk = yk + e
+                # sim_rig.pid law: I_k = I_{k-1} + ki_ts y_k; D_k = d_pole D_{k-1} + d_gain (y_k − y_{k-1}).
+                pid_state[ax, 0] += ki_ts * yk
+                pid_state[ax, 1] = d_pole * pid_state[ax, 1] + d_gain * (yk - pid_state[ax, 2])
+                pid_state[ax, 2] = yk
+                u = -(kp * yk + pid_state[ax, 0] + pid_state[ax, 1])
+                if st[PSSC_ON] > 0.5:
+                    u += pssc_amp[ax] * math.cos(phi + pssc_phase[ax])
+                u += shock_dir[ax] * ishock
+                if u > ilim:
+                    u = ilim
+                elif u < -ilim:
+                    u = -ilim
+                cur[ax] = u
+                raw[8 + ax, k] = u
+        raw[12, k] = s0
+        raw[13, k] = 5.0 if kphi < st[KP_WIDTH] else 0.0
+        # ---- 3. integrate over [t_k, t_{k+1}) with the currents held
+        sm = 0.5 * (s0 + s1) / dspeed_hz
+        i0 = int(math.floor(sm))
+        wgt = sm - i0
+        if i0 >= E_tab.shape[0] - 1:
+            i0 = E_tab.shape[0] - 1
+            wgt = 0.0
+        if wgt < 1e-9:
+            wgt = 0.0
+        for sub in range(n_sub):
+            ta = sub * h
+            tb = ta + h
+            pa = phi + twopi * (s0 * ta + 0.5 * (s1 - s0) * ta * ta / ts)
+            pb = phi + twopi * (s0 * tb + 0.5 * (s1 - s0) * tb * tb / ts)
+            va = twopi * (s0 + (s1 - s0) * ta / ts)
+            vb = twopi * (s0 + (s1 - s0) * tb / ts)
+            tt = t + ta - st[T_START]
+            ua = 1.0 if tt >= st[UNB_RAMP_S] else 0.5 * (1.0 - math.cos(math.pi * tt / st[UNB_RAMP_S]))
+            tt += h
+            ub = 1.0 if tt >= st[UNB_RAMP_S] else 0.5 * (1.0 - math.cos(math.pi * tt / st[UNB_RAMP_S]))
+            _forces(s, n, P, fg_r, Kst_r, va, phiddot, pa + st[UNB_PHASE], ua * st[UNB_ME], cur, ambp, kx,
+                    axis_u, tdb_c, tdb_p, shaft_r, f0, nod, rec)
+            if sub == 0:
+                for i in range(3):
+                    for c in range(5):
+                        truth[5 * i + c, k] = rec[i, c]
+                for r in range(4):
+                    # AMB force on the rotor = remainder + the linear part kept in A.
+                    truth[23 + r, k] = nod[r]
+                for b in range(2):
+                    x = 0.0
+                    y = 0.0
+                    for j in range(n):
+                        x += P[2 * b, j] * s[j]
+                        y += P[2 * b + 1, j] * s[j]
+                    for a in range(2):
+                        ax = 2 * b + a
+                        g = axis_u[ax, 0] * x + axis_u[ax, 1] * y
+                        truth[23 + 2 * b, k] += kx[ax] * g * axis_u[ax, 0]
+                        truth[24 + 2 * b, k] += kx[ax] * g * axis_u[ax, 1]
+                truth[27, k] = kphi
+                truth[28, k] = ishock
+            # Blend of the two nearest speed tables (exact when the speed sits on the grid).
+            for it in range(2):
+                if it == 1 and wgt == 0.0:
+                    break
+                ib = i0 + it
+                if ib > E_tab.shape[0] - 1:
+                    ib = E_tab.shape[0] - 1
+                E = E_tab[ib]
+                G0 = G0_tab[ib]
+                G1 = G1_tab[ib]
+                tgt = sa if it == 0 else sb
+                for r in range(S):
+                    acc = 0.0
+                    for j in range(S):
+                        acc += E[r, j] * s[j]
+                    for j in range(n):
+                        acc += G0[r, j] * f0[j] + G1[r, j] * (f0[j] - fprev[j])
+                    tgt[r] = acc
+            if wgt == 0.0:
+                for r in range(S):
+                    base[r] = sa[r]
+            else:
+                for r in range(S):
+                    base[r] = (1.0 - wgt) * sa[r] + wgt * sb[r]
+            # base = predictor (force extrapolated linearly); corrector re-evaluates at its end.
+            for r in range(S):
+                sp[r] = base[r]
+            _forces(sp, n, P, fg_r, Kst_r, vb, phiddot, pb + st[UNB_PHASE], ub * st[UNB_ME], cur, ambp, kx,
+                    axis_u, tdb_c, tdb_p, shaft_r, f1, nod, rec)
+            for it in range(2):
+                if it == 1 and wgt == 0.0:
+                    break
+                ib = min(i0 + it, E_tab.shape[0] - 1)
+                G1 = G1_tab[ib]
+                wt = (1.0 - wgt) if it == 0 else wgt
+                for r in range(S):
+                    acc = 0.0
+                    for j in range(n):
+                        acc += G1[r, j] * ((f1[j] - f0[j]) - (f0[j] - fprev[j]))
+                    sp[r] += wt * acc
+            for r in range(S):
+                s[r] = sp[r]
+            for j in range(n):
+                fprev[j] = f0[j]
+        st[PHI] = phi + twopi * 0.5 * (s0 + s1) * ts
+        if st[PHI] > 1e6:
+            st[PHI] = st[PHI] % twopi
+        st[SPEED] = s1
+        st[T] = t + ts
