@@ -18,12 +18,21 @@ from bus import codec, keys
 from bus.service import Service
 from bus.session import add_zenoh_args, session_from_args
 from daq import recording
-from daq.calibration import Calibration, CheckLimits, DaqCore
+from daq.calibration import Calibration, CheckLimits, DaqCore, Frame
 from daq.reorder import ReorderWindow
 from daq.sources import BusSource, ReplaySource, Source, UdpSource
 
 log = logging.getLogger("daq.node")
 SERVICE = "daq"
+
+
+def frame_message(rig_id: str, f: Frame, channels, *, raw_valid: bool = True) -> pb.FrameBlock:
+    """The FrameBlock of a calibrated block. Its header carries the raw block's sequence number, so
+    that loss upstream stays visible downstream and a replay reproduces the live frames exactly."""
+    return codec.frame_block(
+        codec.make_header(rig_id, f.sequence, f.source_time_s, SERVICE, valid=f.valid and raw_valid),
+        f.sample_rate_hz, f.data, channels, channel_faults=f.channel_faults.tolist(),
+        gap_before=f.gap_before, gaps_total=f.gaps_total, raw_sequence=f.sequence)
 
 
 class DaqNode:
@@ -59,10 +68,7 @@ class DaqNode:
             f = self.core.process(h.sequence, h.source_time_s, raw.sample_rate_hz, raw.channel_names,
                                   codec.block_array(raw))
             valid = f.valid and h.valid
-            msg = codec.frame_block(
-                codec.make_header(self.rig_id, f.sequence, f.source_time_s, SERVICE, valid=valid),
-                f.sample_rate_hz, f.data, self.channels, channel_faults=f.channel_faults.tolist(),
-                gap_before=f.gap_before, gaps_total=f.gaps_total, raw_sequence=f.sequence)
+            msg = frame_message(self.rig_id, f, self.channels, raw_valid=h.valid)
             if self.raw_out is not None:
                 self.raw_out.put(raw)
             self.frames.put(msg)
