@@ -7,8 +7,9 @@ Per control sample k (t_k = t0 + k·Ts):
   1. probe volts from the state at t_k (+ the caller's seeded noise), keyphasor, truth channels;
   2. control: axis displacement from the AMB-plane probes, SMC estimator output added to it,
      PID law of sim_rig.pid, + PSSC phasor + shock half-sine, clip at ±limit, held (ZOH) to t_{k+1};
-  3. n_sub exponential steps, each a predictor–corrector on the nonlinear forces (AMB remainder
-     beyond the linearised negative stiffness, contact, unbalance, gravity, transient term).
+  3. n_sub exponential steps (ETD2RK: exact linear part, nonlinear nodal forces — AMB remainder
+     beyond the linearised negative stiffness, contact, unbalance — linear in time over the step
+     between the start and a predicted end; gravity constant; transient term held).
 Contact (Eqs. 3–5): penetration δ = |r − r_b| − clearance; f_n = k δ^n + c δ̇ (≥ 0); friction
 opposes the slip velocity v_r = Ω·R + v_t at the contact point: the tangential force along
 (sin α, −cos α) is f_t = μ f_n tanh(v_r/v_s), so f_t/f_n → +μ in forward rub as in Eqs. 16–17
@@ -41,9 +42,8 @@ def _amb_force(gamma, ic, kf, ks, gap, bias):
 
 
 @njit(cache=True, fastmath=True)
-def _forces(s, n, P, fg_r, Kst_r, phidot, phiddot, phi, unb_scale, cur, ambp, kx, axis_u,
-            tdb_c, tdb_p, shaft_r, fmod, nod, rec):
-    """Modal force vector fmod (n) at modal state s; nodal forces in nod (12); contact truth in rec (3, 4)."""
+def _forces(s, n, P, phidot, phiddot, phi, unb_scale, cur, ambp, kx, axis_u, tdb_c, tdb_p, shaft_r, nod, rec):
+    """Nodal forces (12, P-row order) at modal state s, beyond gravity and the linear AMB part; contact truth in rec."""
     for r in range(12):
         nod[r] = 0.0
     # AMBs: Eq. 2 along each axis minus the linear negative stiffness already in A.
@@ -67,13 +67,9 @@ def _forces(s, n, P, fg_r, Kst_r, phidot, phiddot, phi, unb_scale, cur, ambp, kx
         rx = 4 + 2 * i
         x = 0.0
         y = 0.0
-        vx = 0.0
-        vy = 0.0
         for j in range(n):
             x += P[rx, j] * s[j]
             y += P[rx + 1, j] * s[j]
-            vx += P[rx, j] * s[n + j]
-            vy += P[rx + 1, j] * s[n + j]
         dx = x - tdb_c[i, 0]
         dy = y - tdb_c[i, 1]
         r = math.sqrt(dx * dx + dy * dy)
@@ -81,6 +77,11 @@ def _forces(s, n, P, fg_r, Kst_r, phidot, phiddot, phi, unb_scale, cur, ambp, kx
         fn = 0.0
         ft = 0.0
         if delta > 0.0:
+            vx = 0.0
+            vy = 0.0
+            for j in range(n):
+                vx += P[rx, j] * s[n + j]
+                vy += P[rx + 1, j] * s[n + j]
             ca = dx / r
             sa = dy / r
             ddelta = ca * vx + sa * vy
@@ -105,22 +106,10 @@ def _forces(s, n, P, fg_r, Kst_r, phidot, phiddot, phi, unb_scale, cur, ambp, kx
     sp = math.sin(phi)
     nod[10] += me * (phidot * phidot * cp + phiddot * sp)
     nod[11] += me * (phidot * phidot * sp - phiddot * cp)
-    for j in range(n):
-        acc = fg_r[j]
-        for r in range(12):
-            acc += P[r, j] * nod[r]
-        fmod[j] = acc
-    if phiddot != 0.0:
-        # Transient term of Eq. 7 (φ̈·Kst·q) moved to the right-hand side.
-        for j in range(n):
-            acc = 0.0
-            for l in range(n):
-                acc += Kst_r[j, l] * s[l]
-            fmod[j] -= phiddot * acc
 
 
 @njit(cache=True, fastmath=True)
-def run_block(nsamp, n_sub, ts, st, s, fprev, E_tab, G0_tab, G1_tab, dspeed_hz, P, fg_r, Kst_r,
+def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, dspeed_hz, P, Kst_r,
               ambp, kx, axis_u, ilim, pidc, ctrl_T, amb_plane, pid_state, smc_state,
               pssc_amp, pssc_phase, shock_dir, probe_u, plane_static, sens, offset, noise,
               tdb_c, tdb_p, shaft_r, raw, truth):
@@ -129,12 +118,13 @@ def run_block(nsamp, n_sub, ts, st, s, fprev, E_tab, G0_tab, G1_tab, dspeed_hz, 
     h = ts / n_sub
     twopi = 2.0 * math.pi
     cur = np.zeros(4)
-    nod = np.zeros(12)
     rec = np.zeros((3, 5))
-    f0 = np.zeros(n)
-    f1 = np.zeros(n)
+    nod0 = np.zeros(12)
+    nod1 = np.zeros(12)
+    dn = np.zeros(12)
+    fk = np.zeros(n)
+    nb = E_tab.shape[0]
     base = np.zeros(S)
-    sp = np.zeros(S)
     sa = np.zeros(S)
     sb = np.zeros(S)
     kp, ki_ts, d_pole, d_gain = pidc[0], pidc[1], pidc[2], pidc[3]
@@ -216,8 +206,8 @@ def run_block(nsamp, n_sub, ts, st, s, fprev, E_tab, G0_tab, G1_tab, dspeed_hz, 
         sm = 0.5 * (s0 + s1) / dspeed_hz
         i0 = int(math.floor(sm))
         wgt = sm - i0
-        if i0 >= E_tab.shape[0] - 1:
-            i0 = E_tab.shape[0] - 1
+        if i0 >= nb - 1:
+            i0 = nb - 1
             wgt = 0.0
         if wgt < 1e-9:
             wgt = 0.0
@@ -232,72 +222,84 @@ def run_block(nsamp, n_sub, ts, st, s, fprev, E_tab, G0_tab, G1_tab, dspeed_hz, 
             ua = 1.0 if tt >= st[UNB_RAMP_S] else 0.5 * (1.0 - math.cos(math.pi * tt / st[UNB_RAMP_S]))
             tt += h
             ub = 1.0 if tt >= st[UNB_RAMP_S] else 0.5 * (1.0 - math.cos(math.pi * tt / st[UNB_RAMP_S]))
-            _forces(s, n, P, fg_r, Kst_r, va, phiddot, pa + st[UNB_PHASE], ua * st[UNB_ME], cur, ambp, kx,
-                    axis_u, tdb_c, tdb_p, shaft_r, f0, nod, rec)
+            _forces(s, n, P, va, phiddot, pa + st[UNB_PHASE], ua * st[UNB_ME], cur, ambp, kx,
+                    axis_u, tdb_c, tdb_p, shaft_r, nod0, rec)
             if sub == 0:
                 for i in range(3):
                     for c in range(5):
                         truth[5 * i + c, k] = rec[i, c]
-                for r in range(4):
-                    # AMB force on the rotor = remainder + the linear part kept in A.
-                    truth[23 + r, k] = nod[r]
                 for b in range(2):
                     x = 0.0
                     y = 0.0
                     for j in range(n):
                         x += P[2 * b, j] * s[j]
                         y += P[2 * b + 1, j] * s[j]
+                    # AMB force on the rotor = the nonlinear remainder + the linear part kept in A.
+                    fx = nod0[2 * b]
+                    fy = nod0[2 * b + 1]
                     for a in range(2):
                         ax = 2 * b + a
                         g = axis_u[ax, 0] * x + axis_u[ax, 1] * y
-                        truth[23 + 2 * b, k] += kx[ax] * g * axis_u[ax, 0]
-                        truth[24 + 2 * b, k] += kx[ax] * g * axis_u[ax, 1]
+                        fx += kx[ax] * g * axis_u[ax, 0]
+                        fy += kx[ax] * g * axis_u[ax, 1]
+                    truth[23 + 2 * b, k] = fx
+                    truth[24 + 2 * b, k] = fy
                 truth[27, k] = kphi
                 truth[28, k] = ishock
-            # Blend of the two nearest speed tables (exact when the speed sits on the grid).
+            if phiddot != 0.0:
+                # Transient term of Eq. 7 (φ̈·Kst·q) on the right-hand side; it changes negligibly in a step.
+                for j in range(n):
+                    acc = 0.0
+                    for l in range(n):
+                        acc += Kst_r[j, l] * s[l]
+                    fk[j] = -phiddot * acc
+            # ETD2RK (Cox–Matthews): predictor with the force held, corrector with its change over the step.
+            # Two nearest speed tables are blended (exact when the speed sits on the grid).
             for it in range(2):
                 if it == 1 and wgt == 0.0:
                     break
-                ib = i0 + it
-                if ib > E_tab.shape[0] - 1:
-                    ib = E_tab.shape[0] - 1
+                ib = min(i0 + it, nb - 1)
                 E = E_tab[ib]
-                G0 = G0_tab[ib]
-                G1 = G1_tab[ib]
+                G0P = G0P_tab[ib]
+                c0 = c0_tab[ib]
                 tgt = sa if it == 0 else sb
                 for r in range(S):
-                    acc = 0.0
+                    acc = c0[r]
                     for j in range(S):
                         acc += E[r, j] * s[j]
-                    for j in range(n):
-                        acc += G0[r, j] * f0[j] + G1[r, j] * (f0[j] - fprev[j])
+                    for j in range(12):
+                        acc += G0P[r, j] * nod0[j]
                     tgt[r] = acc
+                if phiddot != 0.0:
+                    G0 = G0_tab[ib]
+                    for r in range(S):
+                        acc = 0.0
+                        for j in range(n):
+                            acc += G0[r, j] * fk[j]
+                        tgt[r] += acc
             if wgt == 0.0:
                 for r in range(S):
                     base[r] = sa[r]
             else:
                 for r in range(S):
                     base[r] = (1.0 - wgt) * sa[r] + wgt * sb[r]
-            # base = predictor (force extrapolated linearly); corrector re-evaluates at its end.
+            _forces(base, n, P, vb, phiddot, pb + st[UNB_PHASE], ub * st[UNB_ME], cur, ambp, kx,
+                    axis_u, tdb_c, tdb_p, shaft_r, nod1, rec)
+            for j in range(12):
+                dn[j] = nod1[j] - nod0[j]
             for r in range(S):
-                sp[r] = base[r]
-            _forces(sp, n, P, fg_r, Kst_r, vb, phiddot, pb + st[UNB_PHASE], ub * st[UNB_ME], cur, ambp, kx,
-                    axis_u, tdb_c, tdb_p, shaft_r, f1, nod, rec)
+                s[r] = base[r]
             for it in range(2):
                 if it == 1 and wgt == 0.0:
                     break
-                ib = min(i0 + it, E_tab.shape[0] - 1)
-                G1 = G1_tab[ib]
+                ib = min(i0 + it, nb - 1)
+                G1P = G1P_tab[ib]
                 wt = (1.0 - wgt) if it == 0 else wgt
                 for r in range(S):
                     acc = 0.0
-                    for j in range(n):
-                        acc += G1[r, j] * ((f1[j] - f0[j]) - (f0[j] - fprev[j]))
-                    sp[r] += wt * acc
-            for r in range(S):
-                s[r] = sp[r]
-            for j in range(n):
-                fprev[j] = f0[j]
+                    for j in range(12):
+                        acc += G1P[r, j] * dn[j]
+                    s[r] += wt * acc
         st[PHI] = phi + twopi * 0.5 * (s0 + s1) * ts
         if st[PHI] > 1e6:
             st[PHI] = st[PHI] % twopi

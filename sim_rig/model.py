@@ -78,8 +78,8 @@ def force_dofs(rig, fe: RotorFE) -> list[int]:
     return dofs
 
 
-def build_reduced(rig, fe: RotorFE, static: StaticState, gravity: bool, cutoff_hz: float | None = 400.0,
-                  residual: bool = True) -> ReducedModel:
+def build_reduced(rig, fe: RotorFE, static: StaticState, gravity: bool, cutoff_hz: float | None = 0.0,
+                  residual: bool = True, unbalance_residual: bool = False) -> ReducedModel:
     w2, V = sl.eigh(fe.K, fe.M)
     w2 = np.where(np.arange(len(w2)) < 4, 0.0, w2)  # the four rigid-body modes (x, y, two tilts)
     fhz = np.sqrt(np.clip(w2, 0, None)) / (2 * math.pi)
@@ -93,7 +93,9 @@ def build_reduced(rig, fe: RotorFE, static: StaticState, gravity: bool, cutoff_h
         if residual and (~keep).any():
             Vt, w2t = V[:, ~keep], w2[~keep]
             loads = []
-            for d in dofs[:N_FORCE_ROWS]:
+            # The unbalance acts at synchronous frequency far below the truncated modes, so its
+            # residual vectors are optional (measured: no effect at the stated error, see CALIBRATION.md).
+            for d in dofs[:N_FORCE_ROWS if unbalance_residual else ROW_UNB]:
                 f = np.zeros(fe.ndof)
                 f[d] = 1.0
                 loads.append(f)

@@ -82,7 +82,8 @@ class Simulator:
     SPEED_GRID_HZ = 0.25  # table spacing; constant-speed runs on the grid use one table exactly
 
     def __init__(self, rig, seed: int = 0, gravity: bool = True, unbalance: bool = True, noise: bool = True,
-                 speed_hz: float = 0.0, cutoff_hz: float | None = 400.0, n_sub: int = 1,
+                 speed_hz: float = 0.0, cutoff_hz: float | None = 0.0, n_sub: int = 1,
+                 unbalance_residual: bool = False,
                  unbalance_ramp_s: float = 1.0, keyphasor_width_deg: float = 10.0,
                  shock_direction=(-1.0, -1.0, -1.0, -1.0), model=None):
         self.rig = rig
@@ -91,7 +92,8 @@ class Simulator:
         self.gravity = gravity and rig.gravity_m_per_s2 > 0
         self.fe = build_rotor(rig)
         self.static = static_equilibrium(rig, self.fe, gravity=self.gravity)
-        self.model = model or build_reduced(rig, self.fe, self.static, self.gravity, cutoff_hz=cutoff_hz)
+        self.model = model or build_reduced(rig, self.fe, self.static, self.gravity, cutoff_hz=cutoff_hz,
+                                             unbalance_residual=unbalance_residual)
         m = self.model
         self.ts = 1.0 / rig.controller.sample_rate_hz
         self.n_sub = int(n_sub)
@@ -99,7 +101,9 @@ class Simulator:
         nb = int(math.ceil(rig.speed.max_hz / self.SPEED_GRID_HZ)) + 2
         self._E = np.zeros((nb, 2 * n, 2 * n))
         self._G0 = np.zeros((nb, 2 * n, n))
-        self._G1 = np.zeros((nb, 2 * n, n))
+        self._G0P = np.zeros((nb, 2 * n, 12))
+        self._G1P = np.zeros((nb, 2 * n, 12))
+        self._c0 = np.zeros((nb, 2 * n))
         self._built = np.zeros(nb, dtype=bool)
         from sim_rig import amb as amb_mod
 
@@ -143,8 +147,6 @@ class Simulator:
         self.st[kn.UNB_ME] = me
         self.st[kn.UNB_PHASE] = ph
         self.s = np.concatenate([m.eta_static, np.zeros(n)])
-        self.fprev = np.zeros(n)
-        self._fprev_valid = False
         self.pid_state = np.zeros((4, 3))  # integrator, filtered derivative, previous input per axis
         if rig.controller.preload_integrators:
             self.pid_state[:, 0] = -self.static.axis_currents_a  # u = −I holds the weight
@@ -156,19 +158,17 @@ class Simulator:
 
     # ---- state snapshots (for the benchmark and for restarting from a saved state)
     def save_state(self) -> dict:
-        return {k: np.copy(v) for k, v in (("st", self.st), ("s", self.s), ("fprev", self.fprev),
+        return {k: np.copy(v) for k, v in (("st", self.st), ("s", self.s),
                                              ("pid", self.pid_state), ("smc", self.smc_state),
                                              ("pssc_amp", self.pssc_amp), ("pssc_phase", self.pssc_phase))}
 
     def load_state(self, d: dict) -> None:
         self.st[:] = d["st"]
         self.s[:] = d["s"]
-        self.fprev[:] = d["fprev"]
         self.pid_state[:] = d["pid"]
         self.smc_state[:] = d["smc"]
         self.pssc_amp[:] = d["pssc_amp"]
         self.pssc_phase[:] = d["pssc_phase"]
-        self._fprev_valid = True
 
     @property
     def time_s(self) -> float:
@@ -221,7 +221,12 @@ class Simulator:
         h = self.ts / self.n_sub
         for i in range(max(0, int(math.floor(lo_hz / g))), min(len(self._built), int(math.floor(hi_hz / g)) + 2)):
             if not self._built[i]:
-                self._E[i], self._G0[i], self._G1[i] = step_tables(self.model, i * g, h)
+                E, G0, G1 = step_tables(self.model, i * g, h)
+                P12 = self.model.P[:12]
+                # Forces enter through the 12 nodal rows; gravity is constant, so its Γ1 part vanishes.
+                self._E[i], self._G0[i] = E, G0
+                self._G0P[i], self._G1P[i] = G0 @ P12.T, G1 @ P12.T
+                self._c0[i] = G0 @ self.model.fg_r
                 self._built[i] = True
 
     def advance(self, n_samples: int) -> SimBlock:
@@ -238,36 +243,15 @@ class Simulator:
         else:
             noise = np.zeros((8, n_samples))
         m = self.model
-        if not self._fprev_valid:
-            self.fprev[:] = self._static_force()
-            self._fprev_valid = True
         t0 = self.time_s
         se = self.rig.sensors
-        kn.run_block(n_samples, self.n_sub, self.ts, self.st, self.s, self.fprev, self._E, self._G0, self._G1,
-                     self.SPEED_GRID_HZ, m.P, m.fg_r, m.Kst_r, self._ambp, m.kx_axis, self._axis_u, self._ilim,
+        kn.run_block(n_samples, self.n_sub, self.ts, self.st, self.s, self._E, self._G0P, self._G1P, self._c0,
+                     self._G0, self.SPEED_GRID_HZ, m.P, m.Kst_r, self._ambp, m.kx_axis, self._axis_u, self._ilim,
                      self._pidc, self._ctrl_T, self._amb_plane, self.pid_state, self.smc_state,
                      self.pssc_amp, self.pssc_phase, self.shock_dir, self._probe_u, self._plane_static,
                      se.sensitivity_v_per_m, se.offset_v, noise, self._tdb_c, self._tdb_p,
                      self.fe.shaft_radius_m, raw, truth)
         return SimBlock(t0, 1.0 / self.ts, raw, truth, RAW_NAMES, RAW_UNITS, self.truth_names, self.truth_units)
-
-    def _static_force(self) -> np.ndarray:
-        """Modal force at the initial state (so the first predictor step has no spurious slope)."""
-        m = self.model
-        f = m.fg_r.copy()
-        # AMB remainder at the static current: Eq. 2 at γ = 0 gives the weight share.
-        from sim_rig import amb as amb_mod
-
-        k = amb_mod.constants_for(self.rig.amb)
-        nod = np.zeros(12)
-        cur = -self.pid_state[:, 0]
-        for b in range(2):
-            for a in range(2):
-                ax = 2 * b + a
-                fa = float(amb_mod.force(0.0, cur[ax], k))
-                nod[2 * b] += fa * self._axis_u[ax, 0]
-                nod[2 * b + 1] += fa * self._axis_u[ax, 1]
-        return f + m.P[:12].T @ nod
 
 
 def run(sim: Simulator, duration_s: float, block: int = 10000, progress=None) -> SimBlock:
