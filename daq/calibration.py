@@ -145,7 +145,10 @@ class SensorChecks:
             changed = ~(np.abs(np.diff(ext, axis=1)) <= self.limits.stuck_tolerance_v)
         # NaN compares unequal, so a NaN breaks a run (and is flagged NAN on its own).
         out = np.zeros(n_probes, dtype=bool)
-        for i in range(n_probes):
+        # A live probe changes at every sample: only rows with an unchanged step need the run scan.
+        quiet_rows = np.flatnonzero(~changed.all(axis=1))
+        self._run[:] = np.where(changed.all(axis=1), 0, self._run)
+        for i in quiet_rows:
             idx = np.flatnonzero(changed[i])
             if idx.size == 0:
                 run_max = self._run[i] + n
@@ -190,6 +193,11 @@ class DaqCore:
         self.blocks = 0
         self.fault_blocks: dict[str, int] = {}  # "<channel>:<fault>" -> blocks flagged
         self._index_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+        # All planes in one block-diagonal matrix: one matmul per block instead of one per plane.
+        k = 2 * len(cal.planes)
+        self._volts_to_xy = np.zeros((k, k))
+        for p, pl in enumerate(cal.planes):
+            self._volts_to_xy[2 * p:2 * p + 2, 2 * p:2 * p + 2] = pl.volts_to_xy_per_v
 
     @property
     def gaps_total(self) -> int:
@@ -215,25 +223,21 @@ class DaqCore:
         probe_faults = self.checks.probes(volts, present)
 
         n_planes = len(self.cal.planes)
-        out = np.empty((2 * n_planes + len(self.cal.passthrough), n), dtype=np.float32)
-        faults = np.zeros(out.shape[0], dtype=np.uint32)
-        dv = volts.astype(np.float64) - self.cal.offset_v
-        for p, pl in enumerate(self.cal.planes):
-            f = probe_faults[2 * p] | probe_faults[2 * p + 1]
-            if f:
-                out[2 * p:2 * p + 2] = np.nan
-                faults[2 * p:2 * p + 2] = f | WITHHELD
-            else:
-                out[2 * p:2 * p + 2] = pl.volts_to_xy_per_v @ dv[2 * p:2 * p + 2]
         base = 2 * n_planes
-        for j, row in enumerate(other_idx):
-            if row < 0:
-                out[base + j] = np.nan
-                faults[base + j] = codec.FAULT_DROPOUT
-            else:
-                out[base + j] = raw[row]
-                if not np.isfinite(raw[row]).all():
-                    faults[base + j] = codec.FAULT_NAN
+        out = np.empty((base + len(self.cal.passthrough), n), dtype=np.float32)
+        faults = np.zeros(out.shape[0], dtype=np.uint32)
+        # Non-finite volts are zeroed first: in the block-diagonal product 0 * NaN would spread a
+        # NaN to every plane. Their own plane is withheld below.
+        dv = np.where(np.isfinite(volts), volts - self.cal.offset_v, 0.0)
+        out[:base] = self._volts_to_xy @ dv
+        plane_faults = np.repeat(probe_faults[0::2] | probe_faults[1::2], 2)
+        withheld = plane_faults != 0
+        out[:base][withheld] = np.nan  # never a displacement from a faulted probe
+        faults[:base] = np.where(withheld, plane_faults | WITHHELD, 0)
+        have = other_idx >= 0
+        out[base:] = np.where(have[:, None], raw[np.maximum(other_idx, 0)], np.nan)
+        faults[base:] = np.where(have, np.where(np.isfinite(out[base:]).all(axis=1), 0, codec.FAULT_NAN),
+                                 codec.FAULT_DROPOUT)
 
         gap = self.sequences.update("raw", int(sequence))
         self.blocks += 1

@@ -1,0 +1,180 @@
+"""daq benchmarks: calibrate(+checks) and record throughput as multiples of the real-time data rate
+(10 kHz x 14 channels = 100 blocks of 100 samples per second), against a naive per-sample Python
+calibration measured in the same run; end-to-end publisher -> daq -> frames latency on loopback
+against the bare bus hop measured in the same run."""
+
+from __future__ import annotations
+
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ambguard.config import load_rig, rig_text
+from bus import ambguard_pb2 as pb
+from bus import codec, keys, registry, session
+from bus.service import Service
+from bus.session import Publisher
+from bus.subscriber import Subscriber
+from daq import synthetic
+from daq.calibration import Calibration, DaqCore, naive_calibrate
+from daq.node import DaqNode, frame_message
+from daq.recording import Embedded, RotatingRecorder
+from daq.sources import BusSource
+
+REALTIME_BLOCKS_PER_S = registry.BLOCK_RATE_HZ  # 10 kHz / 100 samples
+
+
+def _rate(fn, min_time_s: float = 1.0) -> float:
+    n, t0 = 0, time.perf_counter()
+    while True:
+        fn(n)
+        n += 1
+        dt = time.perf_counter() - t0
+        if dt >= min_time_s and n >= 5:
+            return n / dt
+
+
+def bench_throughput() -> list[dict]:
+    rig = load_rig()
+    cal = Calibration.from_rig(rig)
+    rng = np.random.default_rng(0)
+    blocks = [synthetic.block(cal, s, noise_v=rig.sensors.noise_v_rms, rng=rng)[0] for s in range(64)]
+    raw_msgs = [synthetic.raw_message("bench-rig", s, b) for s, b in enumerate(blocks)]
+    core = DaqCore(cal)
+
+    def calibrate(i):
+        raw = raw_msgs[i % 64]
+        f = core.process(i, i * 0.01, 1e4, raw.channel_names, codec.block_array(raw))
+        codec.encode(frame_message("bench-rig", f, cal.frame_channels))
+
+    def naive(i):
+        naive_calibrate(cal, codec.RAW_CHANNEL_NAMES, blocks[i % 64].tolist())
+
+    def core_only(i):  # calibration + sensor checks, no message building
+        raw = blocks[i % 64]
+        core.process(i, i * 0.01, 1e4, codec.RAW_CHANNEL_NAMES, raw)
+
+    cal_rate = _rate(calibrate)
+    core_rate = _rate(core_only)
+    naive_rate = _rate(naive)
+
+    emb = Embedded("bench-rig", rig.kind, rig_text(rig), cal.to_json())
+    frames_payload = [codec.encode(frame_message("bench-rig", core.process(
+        s, 0.0, 1e4, codec.RAW_CHANNEL_NAMES, b), cal.frame_channels)) for s, b in enumerate(blocks)]
+    raw_payload = [codec.encode(m) for m in raw_msgs]
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = RotatingRecorder(Path(tmp), emb, flush_interval_s=0.5)
+        t_ns = [time.time_ns()]
+
+        def record(i):  # what the recorder does per block: strict decode + write, raw and frame
+            for key, mt, payload in ((keys.raw("bench-rig"), pb.RawBlock, raw_payload[i % 64]),
+                                     (keys.frames("bench-rig"), pb.FrameBlock, frames_payload[i % 64])):
+                t_ns[0] += 5_000_000
+                rec.write(key, codec.decode(mt, payload), payload, t_ns[0])
+
+        rec_rate = _rate(record)
+        rec.close()
+        size = sum(p.stat().st_size for p in rec.finished)
+        n_written = rec.totals["messages"]
+    both = 1.0 / (1.0 / cal_rate + 1.0 / rec_rate)
+    return [
+        {"figure": "daq_calibrate_check_encode", "unit": "x real time", "value": round(cal_rate / REALTIME_BLOCKS_PER_S, 1),
+         "blocks_per_s": round(cal_rate), "block": "14x100"},
+        {"figure": "naive_python_calibrate_baseline", "unit": "x real time",
+         "value": round(naive_rate / REALTIME_BLOCKS_PER_S, 1), "blocks_per_s": round(naive_rate)},
+        {"figure": "daq_core_calibrate_check", "unit": "x real time",
+         "value": round(core_rate / REALTIME_BLOCKS_PER_S, 1), "blocks_per_s": round(core_rate)},
+        {"figure": "daq_core_vs_naive_python", "unit": "ratio", "value": round(core_rate / naive_rate, 1),
+         "note": "core also runs the four sensor checks; the baseline only calibrates"},
+        {"figure": "daq_pipeline_vs_naive_python", "unit": "ratio", "value": round(cal_rate / naive_rate, 1),
+         "note": "pipeline adds FrameBlock building and strict encoding (bus.codec)"},
+        {"figure": "record_raw_plus_frame", "unit": "x real time", "value": round(rec_rate / REALTIME_BLOCKS_PER_S, 1),
+         "blocks_per_s": round(rec_rate), "bytes_per_message_on_disk": round(size / max(n_written, 1))},
+        {"figure": "daq_calibrate_plus_record_one_core", "unit": "x real time",
+         "value": round(both / REALTIME_BLOCKS_PER_S, 1)},
+    ]
+
+
+def _percentiles(lat_s: list[float]) -> dict:
+    a = np.asarray(lat_s) * 1e3
+    return {"median_ms": round(float(np.median(a)), 3), "p99_ms": round(float(np.percentile(a, 99)), 3),
+            "n": int(a.size)}
+
+
+def bench_latency(n_blocks: int = 300) -> list[dict]:
+    """Publisher (session A) -> daq node (session B) -> frames back on A, at 100 blocks/s; the
+    baseline is the bare A -> B raw hop of the same blocks, measured by a subscriber on B."""
+    rig_id = "bench-lat"
+    cal = Calibration.from_rig(load_rig())
+    a, b = session.loopback_sessions(2)
+    hop, e2e = [], []
+    sent_ns: dict[int, int] = {}
+    lock = threading.Lock()
+
+    def on_frame(msg):
+        now = time.perf_counter_ns()
+        with lock:
+            t = sent_ns.get(msg.header.sequence)
+        if t is not None:
+            e2e.append((now - t) / 1e9)
+
+    def on_raw_b(msg):
+        now = time.perf_counter_ns()
+        with lock:
+            t = sent_ns.get(msg.header.sequence)
+        if t is not None:
+            hop.append((now - t) / 1e9)
+
+    try:
+        svc = Service(b, rig_id, "daq")
+        src = BusSource(b, rig_id)
+        node = DaqNode(svc, cal, src)
+        with svc:
+            worker = threading.Thread(target=src.run, args=(node.on_raw, svc.stop_event), daemon=True)
+            worker.start()
+            fsub = Subscriber(a, keys.frames(rig_id), pb.FrameBlock, on_frame, rig_id=rig_id)
+            hsub = Subscriber(b, keys.raw(rig_id), pb.RawBlock, on_raw_b, rig_id=rig_id)
+            pub = Publisher(a, keys.raw(rig_id), pb.RawBlock)
+            deadline = time.monotonic() + 10
+            while not pub._pub.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.02)
+            time.sleep(0.3)
+            msgs = [synthetic.raw_message(rig_id, s, synthetic.block(cal, s)[0]) for s in range(n_blocks)]
+            payloads = [codec.encode(m) for m in msgs]
+            t0 = time.monotonic()
+            for s, payload in enumerate(payloads):
+                with lock:
+                    sent_ns[s] = time.perf_counter_ns()
+                pub.put_bytes(payload)
+                delay = t0 + (s + 1) / REALTIME_BLOCKS_PER_S - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            time.sleep(0.5)
+            fsub.close()
+            hsub.close()
+            pub.close()
+    finally:
+        a.close()
+        b.close()
+    out_e2e, out_hop = _percentiles(e2e), _percentiles(hop)
+    return [
+        {"figure": "publisher_daq_frames_latency", "unit": "ms", "value": out_e2e["median_ms"], **out_e2e,
+         "lost": n_blocks - len(e2e)},
+        {"figure": "bare_bus_hop_latency_baseline", "unit": "ms", "value": out_hop["median_ms"], **out_hop},
+        {"figure": "daq_round_trip_vs_bus_hop_median", "unit": "ratio",
+         "value": round(out_e2e["median_ms"] / max(out_hop["median_ms"], 1e-6), 1)},
+    ]
+
+
+def run() -> list[dict]:
+    return bench_throughput() + bench_latency()
+
+
+if __name__ == "__main__":
+    import json
+
+    for fig in run():
+        print(json.dumps(fig))
