@@ -205,7 +205,13 @@ class Simulator:
             self.smc_state[:] = 0.0  # the estimator starts from rest when switched on
         self.st[kn.SMC_ON] = 1.0 if enabled else 0.0
 
-    def trigger_shock(self, phase_deg: float, at_time_s: float | None = None) -> None:
+    def trigger_shock(self, phase_deg: float, at_time_s: float | None = None, amplitude_a: float | None = None,
+                      duration_s: float | None = None) -> None:
+        """Arm the half-sine shock (default amplitude and duration from rig.shock)."""
+        if amplitude_a is not None:
+            self.st[kn.SHOCK_AMP] = amplitude_a
+        if duration_s is not None:
+            self.st[kn.SHOCK_DUR] = duration_s
         self.st[kn.SHOCK_ARMED] = 1.0
         self.st[kn.SHOCK_ARM_T] = self.time_s if at_time_s is None else at_time_s
         self.st[kn.SHOCK_PHASE] = math.radians(phase_deg % 360.0)

@@ -1,0 +1,160 @@
+"""Simulated rig core: AMB law, consistency, the PID law in the compiled loop, accuracy, and the calibration to the paper."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ambguard.config import load_rig
+from sim_rig import amb, pid
+from sim_rig.critical import first_critical_speeds
+from sim_rig.scenarios import shock_run, sweep_run
+from sim_rig.simulator import RAW_NAMES, Simulator, run
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return load_rig()
+
+
+def test_amb_linearised_at_bias_gives_paper_numbers_and_saturates_near_1500_n(rig):
+    k = amb.constants_for(rig.amb)
+    kx, ki = amb.linearise(k)
+    assert kx == pytest.approx(2e6, rel=1e-6)  # paper §2.2: open-loop negative stiffness 2e6 N/m
+    assert ki == pytest.approx(487.0, rel=1e-6)  # paper §2.2: current gain 487 N/A
+    # paper §2.2: peak force about 1,500 N at the full control current; tanh caps it at k_f/k_s/c².
+    assert float(amb.force(0.0, rig.amb.control_current_limit_a, k)) == pytest.approx(1500.0, rel=1e-3)
+    cap = k.kf / k.ks / k.gap_m**2
+    assert float(amb.force(0.0, rig.amb.control_current_limit_a, k)) < cap
+    # Saturation: the last 10 % of current buys far less force than the linear gain would.
+    f9 = float(amb.force(0.0, 0.9 * rig.amb.control_current_limit_a, k))
+    assert 1500.0 - f9 < 0.5 * ki * 0.1 * rig.amb.control_current_limit_a
+
+
+def test_raw_channels_are_the_bus_order():
+    bus = pytest.importorskip("bus.codec")
+    assert RAW_NAMES == bus.RAW_CHANNEL_NAMES
+
+
+def test_levitated_rotor_without_unbalance_shock_or_gravity_stays_at_rest(rig):
+    sim = Simulator(rig, gravity=False, unbalance=False, noise=False, speed_hz=30.0)
+    b = run(sim, 1.0)
+    assert np.abs(b.truth[15:23]).max() < 1e-12
+    assert np.abs(b.raw[8:12]).max() < 1e-9
+    # With gravity the same holds at the static equilibrium (sag exact in the reduced basis).
+    sim = Simulator(rig, gravity=True, unbalance=False, noise=False, speed_hz=30.0)
+    b = run(sim, 1.0)
+    assert np.abs(b.truth[15:23]).max() < 1e-9
+    assert np.allclose(b.raw[8:12], sim.static.axis_currents_a[:, None], atol=1e-6)
+
+
+def test_compiled_loop_implements_the_pid_law_of_pid_py(rig):
+    """Recompute the currents from the recorded AMB-plane probe volts with pid.coefficients' difference equations."""
+    sim = Simulator(rig, speed_hz=22.0, seed=3)
+    b = run(sim, 0.5)
+    c = pid.coefficients(rig.controller)
+    se = rig.sensors
+    for axis, probe in ((8, 2), (9, 3), (10, 4), (11, 5)):  # AMB1_A←S3, AMB1_B←S4, AMB2_A←S5, AMB2_B←S6
+        y = (b.raw[probe] - se.offset_v) / se.sensitivity_v_per_m
+        I = -sim.static.axis_currents_a[axis - 8]
+        D = 0.0
+        yp = 0.0
+        u = np.empty_like(y)
+        for kk in range(len(y)):
+            I += c.ki_ts * y[kk]
+            D = c.d_pole * D + c.d_gain * (y[kk] - yp)
+            yp = y[kk]
+            u[kk] = np.clip(-(c.kp * y[kk] + I + D), -4.3, 4.3)
+        assert np.allclose(u, b.raw[axis], atol=1e-9)
+
+
+def test_keyphasor_pulses_once_per_revolution(rig):
+    b = run(Simulator(rig, speed_hz=25.0, noise=False), 1.0)
+    kp = b.channel("keyphasor")
+    rising = np.count_nonzero((kp[1:] > 2.5) & (kp[:-1] < 2.5)) + int(kp[0] > 2.5)
+    assert rising in (25, 26)  # 25 Hz for 1 s
+
+
+@pytest.fixture(scope="module")
+def rub28(rig):
+    return shock_run(rig, 28.0, 0.0, duration_s=2.0, noise=False)
+
+
+def test_halving_the_step_changes_the_rub_by_less_than_the_stated_error(rig, rub28):
+    half = shock_run(rig, 28.0, 0.0, duration_s=2.0, noise=False, n_sub=2)
+    r1 = np.hypot(rub28.block.channel("TDB1_x"), rub28.block.channel("TDB1_y"))[-10000:]
+    r2 = np.hypot(half.block.channel("TDB1_x"), half.block.channel("TDB1_y"))[-10000:]
+    # Stated error (CALIBRATION.md): < 1 % RMS of the TDB1 radius and of the mean contact force.
+    assert np.sqrt(np.mean((r1 - r2) ** 2)) / np.sqrt(np.mean(r2**2)) < 0.01
+    assert abs(rub28.steady_contact_force_n / half.steady_contact_force_n - 1) < 0.01
+
+
+def test_fast_path_matches_converged_full_fe_reference_within_one_percent(rig, rub28):
+    ref = shock_run(rig, 28.0, 0.0, duration_s=2.0, noise=False, cutoff_hz=None, n_sub=2)
+    r1 = np.hypot(rub28.block.channel("TDB1_x"), rub28.block.channel("TDB1_y"))[-10000:]
+    r2 = np.hypot(ref.block.channel("TDB1_x"), ref.block.channel("TDB1_y"))[-10000:]
+    assert np.sqrt(np.mean((r1 - r2) ** 2)) / np.sqrt(np.mean(r2**2)) < 0.01  # issue 3 target: < 1 %
+    assert abs(rub28.steady_contact_force_n / ref.steady_contact_force_n - 1) < 0.01
+
+
+def test_first_flexural_critical_within_5_percent_of_paper(rig):
+    cs = first_critical_speeds(rig, gravity=True)
+    # paper §2.2: first forward flexural critical 25.3 Hz (backward quoted as 26.5 Hz)
+    assert abs(cs["forward_hz"] / 25.3 - 1) < 0.05
+    assert cs["backward_hz"] is not None and abs(cs["backward_hz"] / 25.3 - 1) < 0.08
+
+
+def test_sweep_shows_a_bistable_band_containing_28_to_30_hz(rig):
+    r = sweep_run(rig, 1.0)
+    # paper §2.2/§3.3: contact-free below ~20 Hz and above ~35 Hz; bi-stable band 26–33 Hz (model)
+    assert r.bistable_band_hz is not None
+    lo, hi = r.bistable_band_hz
+    assert lo <= 28.0 and hi >= 30.0
+    assert 18.0 < r.contact_runup_hz[0] < 25.0 and r.contact_runup_hz[1] < 35.0
+    assert r.contact_coastdown_hz[1] < 28.0
+    # Run-up contact really is a rub at the clearance (paper Fig. 9a: radius ≈ 0.45 mm at TDB1).
+    mid = (r.speed_up > 28.0) & (r.speed_up < 30.0)
+    assert np.median(r.radius_up_m[mid]) == pytest.approx(rig.tdb("TDB1").clearance_m, rel=0.05)
+
+
+PHASES = [0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0]
+
+
+@pytest.fixture(scope="module")
+def shock_table(rig):
+    return {(sp, ph): shock_run(rig, sp, ph, duration_s=2.0, settle_s=1.6, seed=1)
+            for sp in (28.0, 30.0, 35.0) for ph in PHASES}
+
+
+@pytest.mark.parametrize("speed", [28.0, 30.0])
+def test_shock_in_bistable_band_ends_in_persistent_forward_rub_for_all_8_phases(shock_table, speed):
+    """paper §2.3 (Fig. 4a) and §3.3 (Fig. 10a–c): shock at 28/30 Hz → persistent forward synchronous rub."""
+    for ph in PHASES:
+        r = shock_table[(speed, ph)]
+        assert r.shock_time_s is not None and r.shock_time_s >= 1.6 - 1e-9
+        assert r.persistent_contact, (speed, ph, r.contact_fraction)
+        b = r.block
+        x, y = b.channel("TDB1_x")[-10000:], b.channel("TDB1_y")[-10000:]
+        # Forward and synchronous: the contact point turns with the rotor (angular rate = +2π·speed).
+        ang = np.unwrap(np.arctan2(y, x))
+        whirl_hz = (ang[-1] - ang[0]) / (2 * np.pi) / (len(ang) / b.sample_rate_hz)
+        assert whirl_hz == pytest.approx(speed, rel=0.02)
+
+
+def test_shock_at_35_hz_ends_contact_free_for_all_8_phases(shock_table):
+    """paper §2.3 (Fig. 4c) and §3.3 (Fig. 10d–f): at 35 Hz only transient contact."""
+    for ph in PHASES:
+        r = shock_table[(35.0, ph)]
+        assert r.contact_fraction == 0.0, (ph, r.contact_fraction)
+        assert 0.0 < r.contact_after_shock_s < 0.5  # the shock did make contact, briefly
+
+
+def test_pssc_phasor_adds_synchronous_current(rig):
+    sim = Simulator(rig, gravity=False, unbalance=False, noise=False, speed_hz=30.0)
+    sim.set_pssc([1.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0], True)
+    b = run(sim, 0.02)
+    ang = b.channel("angle")
+    # First sample: the PID has seen nothing yet, so the current is exactly I_m·cos(φ + β).
+    assert b.channel("AMB1_A")[0] == pytest.approx(np.cos(ang[0] + 0.5), abs=1e-12)
+    sim.set_pssc([0.0] * 4, [0.0] * 4, False)
+    assert sim.st[14 - 2] == 0.0  # PSSC_ON cleared
