@@ -1,0 +1,138 @@
+"""`ambguard sim …`: the paper's run-up/coast-down sweep and shock experiments on the simulated rig."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+
+from ambguard.config import add_rig_arg, load_rig
+
+
+def configure(parser) -> None:
+    sub = parser.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
+    sub.required = True
+
+    def common(p):
+        add_rig_arg(p)
+        p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+        p.add_argument("--out", metavar="NPZ", help="write the run (channels and summary) to this .npz file")
+        p.add_argument("--plot", metavar="PNG", help="write a plot to this PNG file")
+        p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+    p = sub.add_parser("sweep", help="run-up 0→40 Hz then coast-down; contact bands at TDB1 (paper §2.2, §3.3)")
+    common(p)
+    p.add_argument("--ramp", type=float, default=1.0, metavar="HZ_PER_S",
+                   help="speed ramp (default 1 Hz/s: quasi-steady, the whirl settles within a few tenths of a Hz)")
+    p.add_argument("--start-hz", type=float, default=0.0, help="lowest speed (default 0 Hz, as in the paper)")
+    p.add_argument("--top-hz", type=float, default=40.0, help="highest speed (default 40 Hz, as in the paper)")
+    p.set_defaults(_sim=_sweep)
+
+    p = sub.add_parser("shock", help="shock of §2.3 from contact-free whirl at constant speed")
+    common(p)
+    p.add_argument("--speed", type=float, required=True, metavar="HZ", help="rotor speed (Hz)")
+    p.add_argument("--shock-phase-deg", type=float, default=0.0, metavar="D",
+                   help="rotor angle after the keyphasor at which the shock starts (default 0)")
+    p.add_argument("--duration-s", type=float, default=2.0, metavar="S",
+                   help="seconds simulated after the shock (default 2; the last second is judged)")
+    p.add_argument("--settle-s", type=float, default=1.6, help="contact-free run before the shock (default 1.6 s)")
+    p.set_defaults(_sim=_shock)
+
+
+def _progress(label):
+    if not sys.stderr.isatty():
+        return None
+    t0 = time.perf_counter()
+
+    def show(share):
+        n = int(share * 30)
+        sys.stderr.write(f"\r{label} [{'#' * n}{'.' * (30 - n)}] {share * 100:5.1f}%  {time.perf_counter() - t0:5.1f} s")
+        if share >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show
+
+
+def _sweep(args, rig) -> dict:
+    from sim_rig.scenarios import sweep_run
+
+    if args.ramp <= 0:
+        raise SystemExit("ambguard sim sweep: --ramp must be > 0")
+    r = sweep_run(rig, args.ramp, args.start_hz, args.top_hz, seed=args.seed, progress=_progress("sweep"))
+    out = r.summary()
+    if args.out:
+        np.savez_compressed(args.out, speed_up_hz=r.speed_up, radius_tdb1_up_m=r.radius_up_m,
+                            radius_s1s2_up_m=r.radius_s12_up_m, contact_up=r.contact_up,
+                            speed_down_hz=r.speed_down, radius_tdb1_down_m=r.radius_down_m,
+                            radius_s1s2_down_m=r.radius_s12_down_m, contact_down=r.contact_down,
+                            summary=json.dumps(out))
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        st = slice(None, None, 10)
+        for ax, up, dn, lab in ((axs[0], r.radius_up_m, r.radius_down_m, "TDB1"),
+                                (axs[1], r.radius_s12_up_m, r.radius_s12_down_m, "S1/S2")):
+            ax.plot(r.speed_up[st], up[st] * 1e3, lw=0.4, label="run-up")
+            ax.plot(r.speed_down[st], dn[st] * 1e3, lw=0.4, label="coast-down")
+            ax.axhline(rig.tdb("TDB1").clearance_m * 1e3, color="k", ls=":")
+            ax.set_ylabel(f"{lab} radius mm")
+        axs[0].legend()
+        axs[0].set_title(f"sweep {args.ramp} Hz/s: bi-stable band {out['bistable_band_hz']} Hz")
+        axs[1].set_xlabel("speed Hz")
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=100)
+    return out
+
+
+def _shock(args, rig) -> dict:
+    from sim_rig.scenarios import shock_run
+
+    r = shock_run(rig, args.speed, args.shock_phase_deg, args.duration_s, args.settle_s, seed=args.seed,
+                  progress=_progress("shock"))
+    out = r.summary()
+    b = r.block
+    if args.out:
+        np.savez_compressed(args.out, t_s=b.t_s, raw=b.raw, raw_names=np.array(b.raw_names),
+                            truth=b.truth, truth_names=np.array(b.truth_names), summary=json.dumps(out))
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axs = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+        t = b.t_s
+        axs[0].plot(t, np.hypot(b.channel("TDB1_x"), b.channel("TDB1_y")) * 1e3, lw=0.5, label="TDB1")
+        axs[0].plot(t, np.hypot(b.channel("S1S2_x"), b.channel("S1S2_y")) * 1e3, lw=0.5, label="S1/S2")
+        axs[0].axhline(rig.tdb("TDB1").clearance_m * 1e3, color="k", ls=":")
+        axs[0].set_ylabel("radius mm")
+        axs[0].legend()
+        axs[1].plot(t, b.channel("TDB1_fn"), lw=0.5)
+        axs[1].set_ylabel("fn TDB1 N")
+        for name in ("AMB1_A", "AMB1_B", "AMB2_A", "AMB2_B"):
+            axs[2].plot(t, b.channel(name), lw=0.4, label=name)
+        axs[2].set_ylabel("control current A")
+        axs[2].set_xlabel("t s")
+        axs[0].set_title(f"{args.speed} Hz, shock at {r.shock_time_s:.3f} s, phase {args.shock_phase_deg}°: "
+                         f"contact fraction {r.contact_fraction:.2f}")
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=100)
+    return out
+
+
+def run(args) -> int:
+    rig = load_rig(args.rig)
+    out = args._sim(args, rig)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k}: {v}")
+    return 0
