@@ -11,6 +11,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("ambguard.demo", "run the end-to-end demo"),
     "sim": ("sim_rig.cli", "simulated rig experiments: run-up/coast-down sweep, shock (paper §2–3)"),
+    "rig": ("sim_rig.node", "run the simulated rig on the bus (raw blocks, truth, AMB controller command port)"),
     "daq": ("daq.node", "acquire raw blocks (bus, UDP or MCAP replay), calibrate, check, publish frames"),
     "record": ("daq.record_cli", "record a rig's bus topics to rotating MCAP files"),
     "recover": ("daq.recover_cli", "salvage an MCAP recording whose writer was killed"),

@@ -51,7 +51,7 @@ class Limits:
 class Decision:
     accepted: bool
     reason: str
-    expires_at_s: float = math.nan
+    expires_at_s: float = 0.0  # 0: nothing to expire (rejected, or a one-off action)
 
 
 @dataclass(frozen=True)
@@ -203,7 +203,7 @@ class CommandBook:
         if not (math.isfinite(s.ramp_hz_per_s) and 0 < s.ramp_hz_per_s <= self.limits.max_ramp_hz_per_s):
             return Decision(False, f"rejected: ramp {s.ramp_hz_per_s} Hz/s outside (0, {self.limits.max_ramp_hz_per_s}] Hz/s")
         self.pending_speed = SpeedSetpoint(s.setpoint_hz, s.ramp_hz_per_s)
-        return Decision(True, "accepted: speed set-point", math.nan)
+        return Decision(True, "accepted: speed set-point")
 
     def _shock(self, cmd, now_s: float, expires: float) -> Decision:
         if not self.simulated:

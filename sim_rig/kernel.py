@@ -30,7 +30,7 @@ T, PHI, SPEED, SETPOINT, RAMP, UNB_RAMP_S, SHOCK_T0, SHOCK_ARMED, SHOCK_ARM_T, S
 N_ST = 19
 
 N_RAW = 14
-N_TRUTH = 29
+N_TRUTH = 37  # 29 physics channels + the PSSC and SMC terms each axis added (truth of what was commanded)
 
 
 @njit(cache=True, fastmath=True, inline="always")
@@ -186,13 +186,16 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                     smc_state[ax, 0] = -a1 * e + smc_state[ax, 1]
                     smc_state[ax, 1] = -b0 * yk - a2 * e
                     yk = yk + e
+                    truth[33 + ax, k] = e
                 # sim_rig.pid law: I_k = I_{k-1} + ki_ts y_k; D_k = d_pole D_{k-1} + d_gain (y_k − y_{k-1}).
                 pid_state[ax, 0] += ki_ts * yk
                 pid_state[ax, 1] = d_pole * pid_state[ax, 1] + d_gain * (yk - pid_state[ax, 2])
                 pid_state[ax, 2] = yk
                 u = -(kp * yk + pid_state[ax, 0] + pid_state[ax, 1])
                 if st[PSSC_ON] > 0.5:
-                    u += pssc_amp[ax] * math.cos(phi + pssc_phase[ax])
+                    ipssc = pssc_amp[ax] * math.cos(phi + pssc_phase[ax])
+                    u += ipssc
+                    truth[29 + ax, k] = ipssc
                 u += shock_dir[ax] * ishock
                 if u > ilim:
                     u = ilim

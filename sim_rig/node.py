@@ -86,7 +86,7 @@ def _apply(book: CommandBook, sim, port: ControllerPort, now_s: float) -> None:
     if book.smc is not None:
         sim.set_smc(True, book.smc.epsilon_per_s)
     else:
-        sim.set_smc(False, 0.0)
+        sim.set_smc(False)
     speed, shocks = book.take_actions()
     if speed is not None:
         sim.set_speed(speed.setpoint_hz, speed.ramp_hz_per_s)
@@ -98,12 +98,16 @@ def _apply(book: CommandBook, sim, port: ControllerPort, now_s: float) -> None:
 
 def advance_block(sim, book: CommandBook, port: ControllerPort, n_samples: int):
     """Advance one block, splitting it where a command's TTL lapses so compensation ends on its sample."""
-    ts = 1.0 / sim.sample_rate_hz
+    ts = sim.ts
     parts = []
     done = 0
     while done < n_samples:
         now = sim.time_s
-        port.poll(now) if done == 0 else book.expire(now)
+        # The simulation clock is a float sum of steps: judge expiry with a millionth of a sample of
+        # slack so a TTL that ends exactly on a sample ends on that sample, not one later.
+        if done == 0:
+            port.poll(now)  # commands are taken at block boundaries
+        book.expire(now + 1e-6 * ts)  # inside a block only TTLs can change anything
         _apply(book, sim, port, now)
         left = n_samples - done
         nxt = book.next_expiry_s()
@@ -178,9 +182,9 @@ def serve(svc: Service, sim, book: CommandBook, port: ControllerPort, rig_id: st
         seq += 1
         wall_ns = time.time_ns()
         raw_pub.put(codec.raw_block(codec.make_header(rig_id, seq, t0, SERVICE, wall_time_ns=wall_ns),
-                                    sim.sample_rate_hz, raw, raw_channels))
+                                    1.0 / sim.ts, raw, raw_channels))
         truth_pub.put(codec.truth_block(codec.make_header(rig_id, seq, t0, SERVICE, wall_time_ns=wall_ns),
-                                        sim.sample_rate_hz, truth, truth_channels))
+                                        1.0 / sim.ts, truth, truth_channels))
         svc.count("blocks_published")
         if math.isfinite(pace):
             # Pace against the start, not the last block, so that late blocks catch up (no drift).

@@ -47,6 +47,10 @@ def truth_channels(rig) -> tuple[tuple[str, ...], tuple[str, ...]]:
         units += ["N", "N"]
     names += ["angle", "shock_current"]
     units += ["rad", "A"]
+    # What the controller added on each axis: the PSSC current and the SMC estimator's feedback term.
+    axes = [f"{b.name}_{a}" for b in rig.amb.bearings for a in ("A", "B")]
+    names += [f"pssc_{ax}" for ax in axes] + [f"smc_{ax}" for ax in axes]
+    units += ["A"] * 4 + ["m"] * 4
     return tuple(names), tuple(units)
 
 
@@ -55,7 +59,7 @@ class SimBlock:
     t0_s: float  # source time of the first sample
     sample_rate_hz: float
     raw: np.ndarray  # (14, n) float64, RAW_NAMES order
-    truth: np.ndarray  # (29, n)
+    truth: np.ndarray  # (37, n)
     raw_names: tuple[str, ...]
     raw_units: tuple[str, ...]
     truth_names: tuple[str, ...]

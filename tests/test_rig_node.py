@@ -1,0 +1,146 @@
+"""The simulated rig on a real Zenoh session: raw/truth blocks, and the controller's command port asserted in sample time."""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from ambguard.config import load_rig
+from bus import ambguard_pb2 as pb
+from bus import codec, keys
+from bus.service import Service
+from bus.session import Publisher, loopback_sessions
+from bus.subscriber import Subscriber
+from sim_rig.commands import CommandBook, Limits
+from sim_rig.node import ControllerPort, serve
+from sim_rig.simulator import Simulator
+
+RIG = load_rig()
+TS = 1.0 / RIG.controller.sample_rate_hz
+
+
+class RigThread:
+    """The node's serve loop in a thread on session `a` (the same code `ambguard rig` runs)."""
+
+    def __init__(self, session, simulated=True, pace=3.0, duration_s=4.0, **sim_kw):
+        self.sim = Simulator(RIG, seed=1, speed_hz=28.0, **sim_kw)
+        self.book = CommandBook(Limits.from_rig(RIG), simulated=simulated)
+        self.svc = Service(session, RIG.rig_id, "sim_rig", source_clock=lambda: self.sim.time_s)
+        self.svc.start()
+        self.port = ControllerPort(self.svc, self.book)
+        self.thread = threading.Thread(target=serve, args=(self.svc, self.sim, self.book, self.port, RIG.rig_id,
+                                                           pace, 100, duration_s), daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.svc.request_stop()
+        self.thread.join(30)
+        self.svc.stop()
+
+
+@pytest.fixture()
+def sessions():
+    ss = loopback_sessions(2)
+    yield ss
+    for s in ss:
+        s.close()
+
+
+def _collect(session, key, msg_type):
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    return Subscriber(session, key, msg_type, q.put, rig_id=RIG.rig_id), q
+
+
+def _drain(q, until, timeout_s=20.0):
+    out = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not until(out):
+        try:
+            out.append(q.get(timeout=0.1))
+        except queue.Empty:
+            pass
+    return out
+
+
+def _cmd(cid, ttl, body, issuer="relevitate"):
+    return pb.ControllerCommand(header=codec.make_header(RIG.rig_id, 1, 0.0, issuer), command_id=cid, issuer=issuer,
+                                ttl_s=ttl, **body)
+
+
+def _pssc(amp):
+    return {"pssc": pb.PsscCommand(enabled=True, axes=[pb.PsscAxis(axis=a, amplitude_a=amp, phase_rad=0.0)
+                                                        for a in RIG.axis_names])}
+
+
+def test_rig_publishes_raw_and_truth_blocks_in_sequence(sessions):
+    a, b = sessions
+    raw_sub, raw_q = _collect(b, keys.raw(RIG.rig_id), pb.RawBlock)
+    truth_sub, truth_q = _collect(b, keys.truth(RIG.rig_id), pb.TruthBlock)
+    time.sleep(0.3)
+    with RigThread(a, pace=float("inf"), duration_s=1.0) as rig:
+        raws = _drain(raw_q, lambda o: len(o) >= 100)
+        truths = _drain(truth_q, lambda o: len(o) >= 100)
+    assert [m.header.sequence for m in raws] == list(range(1, 101))  # none lost on healthy loopback
+    assert len(truths) == 100 and all(m.truth for m in truths)
+    first = codec.block_array(raws[0])
+    assert first.shape == (14, 100) and list(raws[0].channel_names) == list(codec.RAW_CHANNEL_NAMES)
+    # Source time is the rig's clock: block k starts at (k-1)·100 samples.
+    assert raws[10].header.source_time_s == pytest.approx(10 * 100 * TS)
+    # Speed channel carries the set speed; probes sit near the configured offset voltage.
+    assert np.allclose(codec.block_array(raws[-1])[12], 28.0)
+    assert abs(float(np.median(first[:8])) - RIG.sensors.offset_v) < 5.0
+    assert rig.svc.counters["blocks_published"] == 100
+    raw_sub.close()
+    truth_sub.close()
+
+
+def test_commands_beyond_limits_rejected_and_pssc_lapses_within_its_ttl(sessions):
+    a, b = sessions
+    ack_sub, ack_q = _collect(b, keys.ack_controller(RIG.rig_id), pb.CommandAck)
+    truth_sub, truth_q = _collect(b, keys.truth(RIG.rig_id), pb.TruthBlock)
+    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id), pb.ControllerCommand)
+    time.sleep(0.3)
+    ttl = 0.25
+    with RigThread(a, pace=2.0, duration_s=3.0):
+        time.sleep(0.3)
+        cmd_pub.put(_cmd("too-big", ttl, _pssc(RIG.relevitation.pssc_max_current_a + 0.5)))
+        cmd_pub.put(_cmd("ok", ttl, _pssc(0.3)))
+        acks = _drain(ack_q, lambda o: len(o) >= 2)
+        truths = _drain(truth_q, lambda o: bool(o) and o[-1].header.source_time_s > acks[-1].expires_at_s + 0.2)
+    by_id = {m.command_id: m for m in acks}
+    assert not by_id["too-big"].accepted and "amplitude" in by_id["too-big"].reason
+    ok = by_id["ok"]
+    assert ok.accepted and ok.expires_at_s == pytest.approx(ok.controller_time_s + ttl)
+    # In the controller's sample time: the PSSC current is on after acceptance and off from the expiry sample.
+    t = np.concatenate([m.header.source_time_s + np.arange(m.n_samples) * TS for m in truths])
+    arr = np.concatenate([codec.block_array(m) for m in truths], axis=1)
+    names = list(truths[0].channel_names)
+    pssc = arr[names.index("pssc_AMB1_A")]
+    on = (t >= ok.controller_time_s) & (t < ok.expires_at_s - TS / 2)
+    assert np.max(np.abs(pssc[on])) == pytest.approx(0.3, rel=0.02)
+    assert np.all(pssc[t >= ok.expires_at_s - TS / 2] == 0.0)
+    assert np.all(pssc[t < ok.controller_time_s - TS / 2] == 0.0)
+    ack_sub.close()
+    truth_sub.close()
+    cmd_pub.close()
+
+
+def test_shock_refused_by_a_non_simulated_controller(sessions):
+    a, b = sessions
+    ack_sub, ack_q = _collect(b, keys.ack_controller(RIG.rig_id), pb.CommandAck)
+    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id), pb.ControllerCommand)
+    time.sleep(0.3)
+    with RigThread(a, simulated=False, pace=2.0, duration_s=2.0):
+        time.sleep(0.2)
+        cmd_pub.put(_cmd("shock", 1.0, {"shock": pb.ShockCommand(amplitude_a=3.0, duration_s=0.012, phase_deg=0.0)}))
+        acks = _drain(ack_q, lambda o: len(o) >= 1)
+    assert acks and not acks[0].accepted and acks[0].reason.startswith("refused")
+    ack_sub.close()
+    cmd_pub.close()
