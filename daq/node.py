@@ -84,10 +84,14 @@ class DaqNode:
             self.truth_out.put(msg)
 
     def wait_for_subscribers(self, timeout_s: float) -> bool:
-        """For a finite source: give subscribers up to `timeout_s` to appear on frames first."""
+        """For a finite source: give subscribers up to `timeout_s` to appear on frames (and on the
+        re-keyed raw stream of a replay) before the first block, so a short replay is not lost to
+        route set-up. Zenoh's matching status says when a subscriber is there."""
+        pubs = [p for p in (self.frames, self.raw_out) if p is not None]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if self.frames._pub.matching_status.matching:
+            if all(p._pub.matching_status.matching for p in pubs):
+                time.sleep(0.1)  # matching is declared slightly before the route carries data
                 return True
             time.sleep(0.02)
         return False

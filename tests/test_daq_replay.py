@@ -98,7 +98,7 @@ def test_replay_republishes_the_recorded_frames_in_order_under_the_replay_id(rec
         s.close()
     assert proc.returncode == 0, out
     got = frames.snapshot()
-    assert [f.header.sequence for f in got] == [f.header.sequence for f in recorded]
+    assert [f.header.sequence for f in got] == [f.header.sequence for f in recorded], out
     assert all(f.header.rig_id == replay_id for f in got)
     assert not live.snapshot() and subs[2].received == 0  # nothing under the live rig id
     for g, r in zip(got, recorded, strict=True):
@@ -106,7 +106,7 @@ def test_replay_republishes_the_recorded_frames_in_order_under_the_replay_id(rec
         assert list(g.channel_faults) == list(r.channel_faults) and g.header.valid == r.header.valid
         assert (g.gap_before, g.gaps_total, g.raw_sequence) == (r.gap_before, r.gaps_total, r.raw_sequence)
     assert got[90].gap_before == 1 and not got[40].header.valid
-    assert [m.header.sequence for m in raw.snapshot()] == [f.header.sequence for f in recorded]
+    assert [m.header.sequence for m in raw.snapshot()] == [f.header.sequence for f in recorded], out
 
 
 @pytest.mark.parametrize("speed, lo_s, hi_s", [(4.0, 0.30, 1.2), (None, 0.0, 0.5)])
