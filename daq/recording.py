@@ -320,6 +320,11 @@ class RotatingRecorder:
     def _finish(self, reason: str) -> None:
         if self._file is not None:
             done = self._file.finish(reason)
+            if self._file.messages == 0 and self.finished:
+                # an empty tail opened by the last rotation: no data, nothing to keep
+                done.unlink(missing_ok=True)
+                self._file = None
+                return
             self._contact_cache[done] = self._file.contact_events > 0
             self.finished.append(done)
             self._file = None

@@ -93,7 +93,6 @@ def test_sigkill_then_recover_keeps_every_block_up_to_one_second_before_the_kill
     assert r.returncode == 0, r.stderr
     seqs = raw_sequences(fixed)
     must_have = [q for q, t in sent.items() if t <= t_kill - 1.0]
-    print(f"kill at block 180: recovered {len(seqs)}, required {len(must_have)}")
     assert len(must_have) > 50  # the run was long enough for the bound to mean something
     assert seqs == list(range(len(seqs))), "recovered blocks are not contiguous from the first"
     assert set(must_have) <= set(seqs)
@@ -113,7 +112,10 @@ def test_sigterm_finishes_renames_and_summarises_the_file(tmp_path):
     files = list(tmp_path.glob("run-*/*.mcap"))
     assert len(files) == 1 and not list(tmp_path.glob("run-*/*.active")), out
     seqs = raw_sequences(files[0])
-    assert seqs == list(range(len(seqs))) and len(seqs) >= 101  # all up to the signal, drained
+    # Everything that had arrived is drained into the file: all blocks sent 50 ms (many bus hops)
+    # before the signal; a block sent in the same instant may still be in flight.
+    assert seqs == list(range(len(seqs)))
+    assert set(q for q, t in sent.items() if t <= t_term - 0.05) <= set(seqs) and len(seqs) >= 95
     with open(files[0], "rb") as fh:
         summary = make_reader(fh).get_summary()
     assert summary.statistics.channel_message_counts and summary.chunk_indexes
