@@ -1,20 +1,33 @@
-"""`ambguard demo`: the end-to-end demonstration (for now: the loaded rig and its bus endpoints)."""
+"""`ambguard demo`: simulated rig, daq and recorder as processes on loopback Zenoh, a shock, the recording read back."""
 
 from __future__ import annotations
 
 import argparse
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
 
 from ambguard.config import add_rig_arg, load_rig
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     add_rig_arg(parser)
+    parser.add_argument("--out", default="demo-out", help="folder for the recording and the plot (default ./demo-out)")
+    parser.add_argument("--speed-hz", type=float, default=28.0, help="rotor speed (default 28 Hz, inside the bi-stable band)")
+    parser.add_argument("--shock-at-s", type=float, default=2.0, help="simulated time of the shock (default 2 s)")
+    parser.add_argument("--duration-s", type=float, default=5.0, help="simulated seconds to run (default 5)")
+    parser.add_argument("--pace", default="4", help="simulated seconds per wall second (default 4)")
+    parser.add_argument("--endpoints", action="store_true", help="only print the rig and its bus endpoints")
 
 
-def run(args: argparse.Namespace) -> int:
+def print_rig(rig) -> None:
     from bus.registry import TOPICS, endpoints
 
-    rig = load_rig(args.rig)
     print(f"rig {rig.rig_id} ({rig.kind}) from {rig.source_file}")
     print(f"  {rig.description}")
     print(f"  shaft {rig.shaft.length_m} m, {len(rig.disks)} disks, AMBs at "
@@ -25,4 +38,152 @@ def run(args: argparse.Namespace) -> int:
     for name, key in endpoints(rig.rig_id).items():
         rate = TOPICS[name].rate_hz if name in TOPICS else None
         print(f"  {name:15s} {key}" + (f"  ({rate:g}/s)" if rate else ""))
+
+
+def _spawn(args: list[str], log_path: Path) -> subprocess.Popen:
+    log = open(log_path, "w")  # noqa: SIM115 - closed with the process
+    return subprocess.Popen([sys.executable, "-m", "ambguard.cli", *args], stdout=log, stderr=subprocess.STDOUT)
+
+
+def run(args: argparse.Namespace) -> int:
+    rig = load_rig(args.rig)
+    print_rig(rig)
+    if args.endpoints:
+        return 0
+    import zenoh
+
+    from bus import ambguard_pb2 as pb
+    from bus import codec, keys
+    from bus.session import Publisher, free_port, loopback_config
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    listen = f'listen/endpoints:["tcp/127.0.0.1:{port}"]'
+    connect = f'connect/endpoints:["tcp/127.0.0.1:{port}"]'
+    rig_args = ["--rig", rig.source_file] if args.rig else []
+    print(f"\n[demo] starting recorder and daq (Zenoh peers on tcp/127.0.0.1:{port}, no router)")
+    procs = {
+        "record": _spawn(["record", *rig_args, "-o", str(out / "recordings"), "--zenoh-cfg", listen], out / "record.log"),
+        "daq": _spawn(["daq", *rig_args, "--zenoh-cfg", connect], out / "daq.log"),
+    }
+    try:
+        with zenoh.open(loopback_config(0, [port])) as session:
+            _wait_for(session, rig.rig_id, {"record", "daq"}, procs)
+            time.sleep(1.0)
+            print(f"[demo] starting the simulated rig at {args.speed_hz} Hz for {args.duration_s} s (pace {args.pace})")
+            procs["rig"] = _spawn(["rig", *rig_args, "--speed-hz", str(args.speed_hz), "--duration-s", str(args.duration_s),
+                                   "--pace", args.pace, "--zenoh-cfg", connect], out / "rig.log")
+            _wait_for(session, rig.rig_id, {"sim_rig"}, procs)
+            acks = []
+            ack_sub = session.declare_subscriber(keys.ack_controller(rig.rig_id),
+                                                 lambda s: acks.append(codec.decode(pb.CommandAck, s.payload.to_bytes())))
+            cmd = Publisher(session, keys.cmd_controller(rig.rig_id), pb.ControllerCommand)
+            shock = pb.ControllerCommand(
+                header=codec.make_header(rig.rig_id, 1, 0.0, "demo"), command_id="demo-shock-1", issuer="demo",
+                ttl_s=rig.relevitation.max_command_ttl_s,
+                shock=pb.ShockCommand(amplitude_a=rig.shock.amplitude_a, duration_s=rig.shock.duration_s, phase_deg=0.0))
+            # Schedule the shock in rig time: the rig is paced, so wait until the TTL window holds the time.
+            pace = float("inf") if args.pace == "max" else float(args.pace)
+            lead_s = max(0.0, args.shock_at_s - rig.relevitation.max_command_ttl_s * 0.5)
+            if math.isfinite(pace):
+                time.sleep(lead_s / pace)
+            shock.shock.at_time_s = args.shock_at_s
+            cmd.put(shock)
+            print(f"[demo] shock command sent: {rig.shock.amplitude_a} A half-sine, {rig.shock.duration_s * 1e3:.0f} ms, "
+                  f"at t = {args.shock_at_s} s on both AMBs")
+            rc = procs["rig"].wait(timeout=600)
+            for a in acks:
+                print(f"[demo] controller ack {a.command_id}: {'accepted' if a.accepted else 'REJECTED'} ({a.reason}) "
+                      f"at t = {a.controller_time_s:.3f} s")
+            ack_sub.undeclare()
+            cmd.close()
+            if rc != 0:
+                print(f"[demo] the rig exited with {rc}; see {out / 'rig.log'}", file=sys.stderr)
+                return 1
+        time.sleep(1.0)
+        for name in ("daq", "record"):
+            procs[name].send_signal(signal.SIGTERM)
+        for name in ("daq", "record"):
+            procs[name].wait(timeout=60)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    files = sorted((out / "recordings").glob("**/*.mcap"))
+    if not files:
+        print(f"[demo] no recording was written; see {out / 'record.log'}", file=sys.stderr)
+        return 1
+    return report(rig, files[-1], out, args.shock_at_s)
+
+
+def _wait_for(session, rig_id: str, services: set[str], procs, timeout_s: float = 60.0) -> None:
+    from bus import keys
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for name, p in procs.items():
+            if p.poll() is not None:
+                raise SystemExit(f"[demo] {name} exited early with {p.returncode}")
+        found = {keys.service_from_token(str(r.ok.key_expr))
+                 for r in session.liveliness().get(keys.health_tokens_all(rig_id), timeout=1.0) if r.ok}
+        if services <= found:
+            return
+        time.sleep(0.2)
+    raise SystemExit(f"[demo] services {sorted(services)} did not come up within {timeout_s} s")
+
+
+def report(rig, path: Path, out: Path, shock_at_s: float) -> int:
+    """Read the recording back: what daq measured at S1/S2 and what the simulation says happened at TDB1."""
+    from bus import ambguard_pb2 as pb
+    from bus import codec, keys
+    from daq.recording import iter_messages, summarize
+
+    s = summarize(path)
+    print(f"\n[demo] recording {path} ({path.stat().st_size / 1e6:.1f} MB, complete={s['complete']}):")
+    for topic, t in sorted(s["topics"].items()):
+        print(f"  {topic:40s} {t['messages']:6d} messages, {t['gaps']} gaps  [{t['schema']}]")
+    frames_t, radius, truth_t, fn = [], [], [], []
+    plane = rig.sensors.planes[0].name
+    tdb = rig.tdbs[0].name
+    for topic, mt, m in iter_messages(path):
+        if mt is pb.FrameBlock and topic == keys.frames(rig.rig_id):
+            msg = codec.decode(pb.FrameBlock, m.data)
+            a = codec.block_array(msg)
+            names = list(msg.channel_names)
+            frames_t.append(msg.header.source_time_s + np.arange(msg.n_samples) / msg.sample_rate_hz)
+            radius.append(np.hypot(a[names.index(f"{plane}_x")], a[names.index(f"{plane}_y")]))
+        elif mt is pb.TruthBlock:
+            msg = codec.decode(pb.TruthBlock, m.data)
+            a = codec.block_array(msg)
+            truth_t.append(msg.header.source_time_s + np.arange(msg.n_samples) / msg.sample_rate_hz)
+            fn.append(a[list(msg.channel_names).index(f"{tdb}_fn")])
+    t_f, r = np.concatenate(frames_t), np.concatenate(radius)
+    t_t, f = np.concatenate(truth_t), np.concatenate(fn)
+    before = (t_f > shock_at_s - 0.5) & (t_f < shock_at_s)
+    last = t_f > t_f[-1] - 1.0
+    last_t = t_t > t_t[-1] - 1.0
+    print(f"\n[demo] measured at {plane} (daq frames): mean radius {np.mean(r[before]) * 1e3:.3f} mm before the shock, "
+          f"{np.mean(r[last]) * 1e3:.3f} mm in the last second (TDB1 clearance {rig.tdbs[0].clearance_m * 1e3:.2f} mm)")
+    frac = float(np.mean(f[last_t] > 0))
+    print(f"[demo] simulation truth at {tdb}: in contact {frac:.0%} of the last second, mean normal force "
+          f"{np.mean(f[last_t]):.0f} N -> {'PERSISTENT RUB' if frac >= 0.9 else 'contact-free or transient'}")
+    png = out / "demo.png"
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    ax[0].plot(t_f, r * 1e3, lw=0.6, label=f"{plane} radius (daq)")
+    ax[0].axhline(rig.tdbs[0].clearance_m * 1e3, color="k", ls=":", label=f"{tdb} clearance")
+    ax[0].set_ylabel("radius mm")
+    ax[0].legend(loc="lower right", fontsize=8)
+    ax[1].plot(t_t, f, lw=0.6, color="C3")
+    ax[1].set_ylabel(f"{tdb} normal force N (truth)")
+    ax[1].set_xlabel("rig time s")
+    fig.suptitle(f"{rig.rig_id}: shock at {shock_at_s} s")
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    print(f"[demo] plot: {png}")
     return 0

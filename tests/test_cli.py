@@ -37,7 +37,17 @@ def test_demo_with_bad_rig_fails_with_the_config_error(tmp_path):
     assert "configuration error" in out.stderr and str(bad) in out.stderr and "unknown_thing" in out.stderr
 
 
-def test_demo_prints_the_rig_and_its_bus_endpoints():
-    out = _ambguard("demo")
+def test_demo_endpoints_prints_the_rig_and_its_bus_endpoints():
+    out = _ambguard("demo", "--endpoints")
     assert out.returncode == 0, out.stderr
     assert "paper-rig" in out.stdout and "ambguard/paper-rig/raw" in out.stdout
+
+
+def test_demo_runs_end_to_end_and_ends_in_persistent_rub(tmp_path):
+    # 28 Hz lies in the bi-stable band and the paper's 3 A / 12 ms shock throws the rotor into rub (§2.3).
+    out = _ambguard("demo", "--out", str(tmp_path), "--duration-s", "4", "--shock-at-s", "1.5", timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "accepted (accepted: shock scheduled)" in out.stdout
+    assert "PERSISTENT RUB" in out.stdout
+    assert (tmp_path / "demo.png").stat().st_size > 10_000
+    assert list(tmp_path.glob("recordings/**/*.mcap"))
