@@ -139,7 +139,7 @@ def bench_latency(n_blocks: int = 300) -> list[dict]:
             hsub = Subscriber(b, keys.raw(rig_id), pb.RawBlock, on_raw_b, rig_id=rig_id)
             pub = Publisher(a, keys.raw(rig_id), pb.RawBlock)
             deadline = time.monotonic() + 10
-            while not pub._pub.matching_status.matching and time.monotonic() < deadline:
+            while not pub.matching and time.monotonic() < deadline:
                 time.sleep(0.02)
             time.sleep(0.3)
             msgs = [synthetic.raw_message(rig_id, s, synthetic.block(cal, s)[0]) for s in range(n_blocks)]

@@ -259,9 +259,10 @@ def _check_specific(msg: Message, rig_id: str | None) -> None:
         faults = np.asarray(msg.channel_faults, dtype=np.uint32)
         if (faults & ~np.uint32(_FAULT_ALL)).any():
             raise DecodeError(f"FrameBlock: unknown fault bits in {faults.tolist()}")
-        # A calibrated channel may carry NaN only where daq says why (NAN or DROPOUT flagged).
+        # A calibrated channel may carry NaN only where daq says why: any fault bit (a faulted
+        # probe's plane is withheld as NaN, never turned into a displacement).
         bad = ~np.isfinite(block_array(msg)).all(axis=1)
-        unexplained = bad & ((faults & np.uint32(FAULT_NAN | FAULT_DROPOUT)) == 0)
+        unexplained = bad & (faults == 0)
         if unexplained.any():
             chans = [msg.channel_names[i] for i in np.flatnonzero(unexplained)]
             raise DecodeError(f"FrameBlock: non-finite samples in unflagged channels {chans}")

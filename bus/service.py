@@ -54,6 +54,8 @@ class Service:
         self.state = pb.SERVICE_STATE_STARTING
         self.health_message = ""
         self._subs: list[Subscriber] = []
+        self._counter_sources: list[Callable[[], dict[str, int]]] = []
+        self._subscriber_counters = True
         self._pubs: list[Publisher] = []
         self._token: zenoh.LivelinessToken | None = None
         self._health_pub: Publisher | None = None
@@ -77,9 +79,20 @@ class Service:
         with self._lock:
             self.counters[name] = self.counters.get(name, 0) + n
 
+    def add_counter_source(self, source: Callable[[], dict[str, int]], *, replace_subscribers: bool = False) -> None:
+        """Report a core's own counters in Health. With `replace_subscribers` the subscribers' generic
+        counters are left out (the core already counts what it received, under its own names)."""
+        self._counter_sources.append(source)
+        self._subscriber_counters = not replace_subscribers
+
     def all_counters(self) -> dict[str, int]:
         with self._lock:
             out = dict(self.counters)
+        for source in self._counter_sources:
+            for k, v in source().items():
+                out[k] = out.get(k, 0) + v
+        if not self._subscriber_counters:
+            return out
         for sub in self._subs:
             for k, v in sub.counters().items():
                 out[f"{k}"] = out.get(k, 0) + v

@@ -112,6 +112,11 @@ class Publisher:
         self._pub.put(codec.encode(msg))
         self.count += 1
 
+    @property
+    def matching(self) -> bool:
+        """True while at least one subscriber matches this key (Zenoh's matching status)."""
+        return bool(self._pub.matching_status.matching)
+
     def put_bytes(self, payload: bytes) -> None:
         """Unchecked raw payload (tests of the decoders' strictness; replay of recorded bytes)."""
         self._pub.put(payload)

@@ -8,9 +8,7 @@ displacement along the probe axis, d = x sin(a) + y cos(a), a the probe angle fr
 (x horizontal, y up). The two probes of a plane give a 2x2 system that is inverted once.
 
 A faulted probe is never turned into a displacement: both x and y of its plane are NaN for the
-whole block and carry the probe's fault bits. The bus contract (bus.codec) accepts NaN in a frame
-channel only when its mask has FAULT_NAN or FAULT_DROPOUT, so a plane withheld for another reason
-(out of range, stuck) also carries FAULT_NAN, meaning "samples withheld (NaN)". `WITHHELD` names it.
+whole block and carry the probe's fault bits (the bus contract accepts NaN only in a faulted channel).
 """
 
 from __future__ import annotations
@@ -26,7 +24,6 @@ from bus import codec
 from bus.codec import Channel
 from bus.subscriber import SequenceTracker
 
-WITHHELD = codec.FAULT_NAN  # see the module docstring
 FAULT_NAMES = {
     codec.FAULT_OUT_OF_RANGE: "out_of_range",
     codec.FAULT_STUCK: "stuck",
@@ -233,7 +230,7 @@ class DaqCore:
         plane_faults = np.repeat(probe_faults[0::2] | probe_faults[1::2], 2)
         withheld = plane_faults != 0
         out[:base][withheld] = np.nan  # never a displacement from a faulted probe
-        faults[:base] = np.where(withheld, plane_faults | WITHHELD, 0)
+        faults[:base] = plane_faults
         have = other_idx >= 0
         out[base:] = np.where(have[:, None], raw[np.maximum(other_idx, 0)], np.nan)
         faults[base:] = np.where(have, np.where(np.isfinite(out[base:]).all(axis=1), 0, codec.FAULT_NAN),

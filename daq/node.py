@@ -39,21 +39,24 @@ class DaqNode:
     """Source -> DaqCore -> FrameBlock publisher. `on_raw` runs in the source's thread."""
 
     def __init__(self, svc: Service, cal: Calibration, source: Source, *,
-                 limits: CheckLimits | None = None, republish_raw: bool = False):
+                 limits: CheckLimits | None = None, republish_raw: bool = False, lossless: bool = False):
         self.svc = svc
         self.rig_id = svc.rig_id
         self.cal = cal
         self.source = source
         self.core = DaqCore(cal, limits or CheckLimits())
         self.channels = cal.frame_channels
-        self.frames = svc.publisher(keys.frames(self.rig_id), pb.FrameBlock)
-        self.raw_out = svc.publisher(keys.raw(self.rig_id), pb.RawBlock) if republish_raw else None
-        self.truth_out = svc.publisher(keys.truth(self.rig_id), pb.TruthBlock) if republish_raw else None
+        # A live source must never be held up by a slow subscriber (DROP, loss shows as gaps); a finite
+        # source (a replay) has no deadline, and losing recorded data is worse than slowing down.
+        qos = {"drop_when_congested": False} if lossless else {}
+        self.frames = svc.publisher(keys.frames(self.rig_id), pb.FrameBlock, **qos)
+        self.raw_out = svc.publisher(keys.raw(self.rig_id), pb.RawBlock, **qos) if republish_raw else None
+        self.truth_out = svc.publisher(keys.truth(self.rig_id), pb.TruthBlock, **qos) if republish_raw else None
         self.published = 0
         self.invalid_frames = 0
         self.process_errors = 0
         self._lock = threading.Lock()
-        svc.all_counters = self.counters  # Health reports the node's counters
+        svc.add_counter_source(self.counters, replace_subscribers=True)  # Health reports the node's counters
 
     def counters(self) -> dict[str, int]:
         c = {"blocks": self.core.blocks, "frames": self.published, "invalid_frames": self.invalid_frames,
@@ -90,7 +93,7 @@ class DaqNode:
         pubs = [p for p in (self.frames, self.raw_out) if p is not None]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if all(p._pub.matching_status.matching for p in pubs):
+            if all(p.matching for p in pubs):
                 time.sleep(0.1)  # matching is declared slightly before the route carries data
                 return True
             time.sleep(0.02)
@@ -156,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
         svc = Service(session, rig_id, SERVICE)
         svc.install_signal_handlers()
         source = _make_source(args, session, rig_id)
-        node = DaqNode(svc, cal, source, limits=limits, republish_raw=args.source == "replay")
+        replay = args.source == "replay"
+        node = DaqNode(svc, cal, source, limits=limits, republish_raw=replay, lossless=replay)
         if isinstance(source, ReplaySource):
             source.on_truth = node.on_truth
         with svc:

@@ -158,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         svc = Service(session, rig_id, SERVICE)
         svc.install_signal_handlers()
         rec = Recorder(session, rig_id, writer)
-        svc.all_counters = lambda: dict(rec.counters)  # the recorder's own counters, not a subscriber's
+        svc.add_counter_source(lambda: dict(rec.counters), replace_subscribers=True)
         with svc:
             rec.start()
             print(f"recording {rig_id} into {writer.run_dir}", flush=True)

@@ -508,7 +508,7 @@ def summarize(path: str | Path) -> dict:
             for i in np.flatnonzero(fm):
                 per = faults.setdefault(msg.channel_names[i], {})
                 for bit, name in ((codec.FAULT_OUT_OF_RANGE, "out_of_range"), (codec.FAULT_STUCK, "stuck"),
-                                  (codec.FAULT_NAN, "nan_or_withheld"), (codec.FAULT_DROPOUT, "dropout")):
+                                  (codec.FAULT_NAN, "nan"), (codec.FAULT_DROPOUT, "dropout")):
                     if fm[i] & bit:
                         per[name] = per.get(name, 0) + 1
 

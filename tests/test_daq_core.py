@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from ambguard.config import load_rig
 from bus import codec
 from daq import udp_frame
-from daq.calibration import WITHHELD, Calibration, CheckLimits, DaqCore, naive_calibrate
+from daq.calibration import Calibration, CheckLimits, DaqCore, naive_calibrate
 from daq.reorder import ReorderWindow
 
 RIG = load_rig()
@@ -85,7 +85,7 @@ def test_a_faulted_probe_is_flagged_and_its_plane_never_converted(fault, bit):
     raw[2, 37] = value  # S3, one sample
     f = DaqCore(CAL).process(1, 0.0, FS, codec.RAW_CHANNEL_NAMES, raw)
     assert f.probe_faults[2] == bit and not f.probe_faults[[0, 1, 3, 4, 5, 6, 7]].any()
-    assert f.channel_faults[2] == f.channel_faults[3] == bit | WITHHELD
+    assert f.channel_faults[2] == f.channel_faults[3] == bit
     assert np.isnan(f.data[2:4]).all()           # plane S3S4 withheld entirely
     assert np.isfinite(f.data[[0, 1, 4, 5, 6, 7]]).all() and not f.channel_faults[[0, 1, 4, 5, 6, 7]].any()
     assert not f.valid
@@ -131,7 +131,7 @@ def test_hostile_samples_never_escape_as_unflagged_non_finite_values(values, cha
     raw[channel, :len(values)] = values
     f = DaqCore(CAL).process(1, 0.0, FS, codec.RAW_CHANNEL_NAMES, raw)
     bad = ~np.isfinite(f.data).all(axis=1)
-    assert not (bad & (f.channel_faults & (codec.FAULT_NAN | codec.FAULT_DROPOUT) == 0)).any()
+    assert not (bad & (f.channel_faults == 0)).any()  # the bus contract: NaN only in a faulted channel
     # Every calibrated displacement comes from in-range probes only: bounded by the linear range.
     ok = f.channel_faults[:8] == 0
     assert (np.abs(f.data[:8][ok]) < 2e-3).all()

@@ -48,7 +48,7 @@ def spawn_recorder(out_dir, port, *extra, rig_id=None):
 
 def wait_matching(pub: Publisher, timeout_s=20.0) -> None:
     """Until the recorder has subscribed to `pub`'s key (Zenoh matching status)."""
-    assert wait_for(lambda: pub._pub.matching_status.matching, timeout_s), f"nobody subscribed to {pub.key}"
+    assert wait_for(lambda: pub.matching, timeout_s), f"nobody subscribed to {pub.key}"
 
 
 def test_recorder_writes_every_block_once_with_schemas_and_rig_config(tmp_path):

@@ -59,7 +59,7 @@ def run_recorder_and(action, tmp_path, rig_id, n_blocks=220, act_at=180):
     sent, t_act = {}, None
     try:
         rig = synthetic.SyntheticRig(s, rig_id, CAL, truth=False)
-        assert wait_for(lambda: rig.raw_pub._pub.matching_status.matching, 20.0), "recorder not subscribed"
+        assert wait_for(lambda: rig.raw_pub.matching, 20.0), "recorder not subscribed"
         t0 = time.monotonic()
         for i in range(n_blocks):
             sent[rig.next_seq] = time.monotonic()
