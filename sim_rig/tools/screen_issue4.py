@@ -1,0 +1,90 @@
+"""Analytic screen of paper-rig variants for issue 4's must-show (bias point: two rub roots at 28 Hz, none at 35 Hz).
+
+Random variants of the parameters the paper leaves open (TDB1 position, PID gains, derivative filter,
+structural damping; optionally AMB and disk positions) are built from the rig YAML and kept when,
+linearised at the bias point (gravity off, as the paper), the steady-rub solver finds two roots with
+f_n > 0 at 28 Hz, none at 35 Hz, and the linear contact-free orbit at TDB1 at 28 Hz lies between
+`--orbit-lo` and 1.0 of the clearance. Survivors get the gravity-point roots at 28/30 Hz and the
+gravity-on critical speeds. One JSON line per survivor on stdout. ~40 variants/s; the time-domain
+confirmation (`ambguard sim shock/sweep`) is separate (CALIBRATION.md: the screen does not decide).
+
+    .venv/bin/python -m sim_rig.tools.screen_issue4 --n 3000 --seed 2 --layout > /tmp/screen.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses as dc
+import json
+
+import numpy as np
+
+from ambguard.config import load_rig
+from sim_rig import analytic
+from sim_rig.critical import first_critical_speeds
+
+
+def variant(rig, *, tdb1, kp, ki, kd, dfilt, beta, amb=None, disks=None):
+    """rig with the chosen numbers replaced; S1/S2 kept 7 cm from TDB1 (clear of the disks), S3–S6 at the AMBs."""
+    disks = disks or tuple(d.position_m for d in rig.disks)
+    amb = amb or tuple(b.position_m for b in rig.amb.bearings)
+    s12 = next((z for z in (tdb1 + 0.07, tdb1 - 0.07) if all(abs(z - d) > 0.021 for d in disks)), tdb1 + 0.07)
+    tdb23 = (round(amb[0] - 0.10, 3), round(amb[1] + 0.10, 3))
+    pos = {"TDB1": tdb1, "TDB2": tdb23[0], "TDB3": tdb23[1]}
+    planes = {"S1S2": s12, "S3S4": amb[0], "S5S6": amb[1], "S7S8": tdb23[1] + 0.07}
+    return dc.replace(
+        rig,
+        tdbs=tuple(dc.replace(t, position_m=pos[t.name]) for t in rig.tdbs),
+        disks=tuple(dc.replace(d, position_m=z) for d, z in zip(rig.disks, disks, strict=True)),
+        amb=dc.replace(rig.amb, bearings=tuple(dc.replace(b, position_m=z)
+                                               for b, z in zip(rig.amb.bearings, amb, strict=True))),
+        sensors=dc.replace(rig.sensors, planes=tuple(dc.replace(p, position_m=planes[p.name])
+                                                     for p in rig.sensors.planes)),
+        controller=dc.replace(rig.controller, kp_a_per_m=kp, ki_a_per_m_s=ki, kd_a_s_per_m=kd,
+                              derivative_filter_hz=dfilt),
+        shaft=dc.replace(rig.shaft, damping_beta_s=beta))
+
+
+def roots_and_orbit(rig, model, speed_hz, gravity):
+    a = analytic.steady_rub(rig, speed_hz, model=model, gravity=gravity, currents=False, n_phase=360)
+    return sorted(round(r.normal_force_n, 1) for r in a.roots), round(a.contact_free[0].semi_major_m * 1e6, 1)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--layout", action="store_true", help="also vary AMB and disk positions")
+    ap.add_argument("--orbit-lo", type=float, default=0.5)
+    args = ap.parse_args(argv)
+    base = load_rig()
+    rng = np.random.default_rng(args.seed)
+    for _ in range(args.n):
+        kw = dict(tdb1=round(rng.uniform(0.45, 1.55), 2), kp=round(rng.uniform(7200, 8400), -1),
+                  ki=round(rng.uniform(1e4, 1.2e5), -3), kd=round(rng.uniform(6.0, 12.0), 2),
+                  dfilt=round(rng.uniform(800, 3000), -1), beta=float(rng.choice([2e-6, 1e-5, 3e-5])))
+        if args.layout:
+            c, s = rng.uniform(0.85, 1.15), rng.uniform(0.2, 0.3)
+            kw["disks"] = tuple(round(c + k * s, 3) for k in (-1.5, -0.5, 0.5, 1.5))
+            kw["amb"] = (round(rng.uniform(0.15, 0.35), 2), round(rng.uniform(1.65, 1.85), 2))
+        disks = kw.get("disks") or tuple(d.position_m for d in base.disks)
+        amb = kw.get("amb") or tuple(b.position_m for b in base.amb.bearings)
+        if (min(abs(kw["tdb1"] - d) for d in disks) < 0.035 or not amb[0] + 0.05 < kw["tdb1"] < amb[1] - 0.05
+                or disks[0] < amb[0] + 0.04 or disks[-1] > amb[1] - 0.04):
+            continue
+        rig = variant(base, **kw)
+        clear = rig.tdb("TDB1").clearance_m * 1e6
+        m = analytic.rig_model(rig)
+        f28, o28 = roots_and_orbit(rig, m, 28.0, False)
+        f35, _ = roots_and_orbit(rig, m, 35.0, False)
+        if len(f28) != 2 or f35 or not args.orbit_lo * clear < o28 < clear:
+            continue
+        rec = {"params": kw, "bias_28": [f28, o28], "bias_30": roots_and_orbit(rig, m, 30.0, False),
+               "gravity_28": roots_and_orbit(rig, m, 28.0, True), "gravity_30": roots_and_orbit(rig, m, 30.0, True),
+               "gravity_35": roots_and_orbit(rig, m, 35.0, True), "critical_hz": first_critical_speeds(rig)}
+        print(json.dumps(rec), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
