@@ -84,7 +84,8 @@ def test_rig_publishes_raw_and_truth_blocks_in_sequence(sessions):
     raw_sub, raw_q = _collect(b, keys.raw(RIG.rig_id), pb.RawBlock)
     truth_sub, truth_q = _collect(b, keys.truth(RIG.rig_id), pb.TruthBlock)
     time.sleep(0.3)
-    with RigThread(a, pace=float("inf"), duration_s=1.0) as rig:
+    # Paced (here 3x real time) as a rig runs; at --pace max the DROP policy may shed blocks by design.
+    with RigThread(a, pace=3.0, duration_s=1.0) as rig:
         raws = _drain(raw_q, lambda o: len(o) >= 100)
         truths = _drain(truth_q, lambda o: len(o) >= 100)
     assert [m.header.sequence for m in raws] == list(range(1, 101))  # none lost on healthy loopback
