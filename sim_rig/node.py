@@ -28,6 +28,17 @@ from sim_rig.commands import CommandBook, Limits
 log = logging.getLogger("sim_rig.node")
 
 SERVICE = "sim_rig"
+MAX_CATCH_UP_S = 0.05  # wall seconds behind schedule that the pacer still catches up
+
+
+def warm_up(sim) -> None:
+    """Load the compiled loop and build the speed tables before the first block is due, so the
+    stream starts on time; the simulator's state is restored afterwards."""
+    state = sim.save_state()
+    rng = sim.rng.bit_generator.state
+    sim.advance(1)
+    sim.load_state(state)
+    sim.rng.bit_generator.state = rng
 
 
 class ControllerPort:
@@ -154,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("--block-samples must be >= 1")
     sim = Simulator(rig, seed=args.seed, gravity=not args.no_gravity, speed_hz=args.speed_hz)
     book = CommandBook(Limits.from_rig(rig), simulated=True)
+    warm_up(sim)
     with session_from_args(args) as session:
         svc = Service(session, rig.rig_id, SERVICE, source_clock=lambda: sim.time_s)
         svc.install_signal_handlers()
@@ -187,7 +199,12 @@ def serve(svc: Service, sim, book: CommandBook, port: ControllerPort, rig_id: st
                                         1.0 / sim.ts, truth, truth_channels))
         svc.count("blocks_published")
         if math.isfinite(pace):
-            # Pace against the start, not the last block, so that late blocks catch up (no drift).
+            # Pace against an anchor, not the last block, so small delays are caught up (no drift);
+            # but a stall longer than MAX_CATCH_UP_S re-anchors instead of bursting, as a real rig
+            # never delivers faster than its rate (a burst would only be shed by the DROP policy).
             lag = wall0 + (sim.time_s - t_start) / pace - time.monotonic()
             if lag > 0:
                 svc.stop_event.wait(lag)
+            elif lag < -MAX_CATCH_UP_S:
+                wall0 -= lag
+                svc.count("pace_resyncs")

@@ -16,7 +16,7 @@ from bus.service import Service
 from bus.session import Publisher, loopback_sessions
 from bus.subscriber import Subscriber
 from sim_rig.commands import CommandBook, Limits
-from sim_rig.node import ControllerPort, serve
+from sim_rig.node import ControllerPort, serve, warm_up
 from sim_rig.simulator import Simulator
 
 RIG = load_rig()
@@ -28,6 +28,7 @@ class RigThread:
 
     def __init__(self, session, simulated=True, pace=3.0, duration_s=4.0, **sim_kw):
         self.sim = Simulator(RIG, seed=1, speed_hz=28.0, **sim_kw)
+        warm_up(self.sim)
         self.book = CommandBook(Limits.from_rig(RIG), simulated=simulated)
         self.svc = Service(session, RIG.rig_id, "sim_rig", source_clock=lambda: self.sim.time_s)
         self.svc.start()
@@ -145,3 +146,13 @@ def test_shock_refused_by_a_non_simulated_controller(sessions):
     assert acks and not acks[0].accepted and acks[0].reason.startswith("refused")
     ack_sub.close()
     cmd_pub.close()
+
+
+def test_warm_up_leaves_the_simulation_exactly_where_it_was():
+    cold = Simulator(RIG, seed=7, speed_hz=28.0)
+    warm = Simulator(RIG, seed=7, speed_hz=28.0)
+    warm_up(warm)
+    a, b = cold.advance(300), warm.advance(300)
+    assert a.t0_s == b.t0_s == 0.0
+    np.testing.assert_array_equal(a.raw, b.raw)  # same state and the same noise sequence
+    np.testing.assert_array_equal(a.truth, b.truth)
