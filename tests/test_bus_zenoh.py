@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from helpers import Inbox, wait_for
 
 from bus import ambguard_pb2 as pb
 from bus import codec, keys, registry, session
@@ -21,37 +22,6 @@ from bus.subscriber import RateLimitedLogger, Subscriber
 
 RIG = "test-rig"
 REPO = Path(__file__).resolve().parents[1]
-
-
-def wait_for(cond, timeout_s=5.0, poll_s=0.01):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(poll_s)
-    return cond()
-
-
-@pytest.fixture
-def sessions():
-    ss = session.loopback_sessions(2)
-    yield ss
-    for s in ss:
-        s.close()
-
-
-class Inbox:
-    def __init__(self):
-        self.items = []
-        self.lock = threading.Lock()
-
-    def __call__(self, msg):
-        with self.lock:
-            self.items.append(msg)
-
-    def __len__(self):
-        with self.lock:
-            return len(self.items)
 
 
 def _connect(pub, sub, probe, timeout_s=5.0):

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from helpers import Inbox, wait_for
 
 from ambguard.config import load_rig
 from bus import ambguard_pb2 as pb
@@ -29,28 +30,6 @@ from daq.sources import BusSource
 REPO = Path(__file__).resolve().parents[1]
 RIG = load_rig()
 CAL = Calibration.from_rig(RIG)
-
-
-def wait_for(cond, timeout_s=10.0, poll_s=0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(poll_s)
-    return cond()
-
-
-class Inbox:
-    def __init__(self):
-        self.items, self.lock = [], threading.Lock()
-
-    def __call__(self, msg):
-        with self.lock:
-            self.items.append(msg)
-
-    def snapshot(self):
-        with self.lock:
-            return list(self.items)
 
 
 def free_udp_port() -> int:

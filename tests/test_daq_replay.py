@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from helpers import Inbox
 
 from ambguard.config import load_rig, rig_text
 from bus import ambguard_pb2 as pb
@@ -29,19 +30,6 @@ RIG = load_rig()
 CAL = Calibration.from_rig(RIG)
 N_BLOCKS = 150
 T0_NS = 1_700_000_000_000_000_000
-
-
-class Inbox:
-    def __init__(self):
-        self.items, self.lock = [], threading.Lock()
-
-    def __call__(self, msg):
-        with self.lock:
-            self.items.append(msg)
-
-    def snapshot(self):
-        with self.lock:
-            return list(self.items)
 
 
 @pytest.fixture(scope="module")

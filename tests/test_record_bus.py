@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from helpers import wait_for
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -26,15 +27,6 @@ from daq.calibration import Calibration
 REPO = Path(__file__).resolve().parents[1]
 RIG = load_rig()
 CAL = Calibration.from_rig(RIG)
-
-
-def wait_for(cond, timeout_s=10.0, poll_s=0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(poll_s)
-    return cond()
 
 
 def spawn_recorder(out_dir, port, *extra, rig_id=None):

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import zenoh
+from helpers import wait_for
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -24,15 +25,6 @@ REPO = Path(__file__).resolve().parents[1]
 RIG = load_rig()
 CAL = Calibration.from_rig(RIG)
 EMB = Embedded("fault-rig", "simulated", rig_text(RIG), CAL.to_json())
-
-
-def wait_for(cond, timeout_s=10.0, poll_s=0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(poll_s)
-    return cond()
 
 
 def spawn_recorder(out_dir, port, rig_id):

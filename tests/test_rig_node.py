@@ -13,7 +13,7 @@ from ambguard.config import load_rig
 from bus import ambguard_pb2 as pb
 from bus import codec, keys
 from bus.service import Service
-from bus.session import Publisher, loopback_sessions
+from bus.session import Publisher
 from bus.subscriber import Subscriber
 from sim_rig.commands import CommandBook, Limits
 from sim_rig.node import ControllerPort, serve, warm_up
@@ -44,14 +44,6 @@ class RigThread:
         self.svc.request_stop()
         self.thread.join(30)
         self.svc.stop()
-
-
-@pytest.fixture()
-def sessions():
-    ss = loopback_sessions(2)
-    yield ss
-    for s in ss:
-        s.close()
 
 
 def _collect(session, key, msg_type):
