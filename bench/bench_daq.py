@@ -169,8 +169,60 @@ def bench_latency(n_blocks: int = 300) -> list[dict]:
     ]
 
 
+def bench_rig_latency(duration_s: float = 3.0) -> list[dict]:
+    """The simulated rig node (session A, paced at 1x) -> daq node (session B) -> frames back on A:
+    latency from the moment the rig stamped a raw block (its header's UTC wall time) to the frame's
+    arrival, and lost sequence numbers."""
+    from sim_rig.commands import CommandBook, Limits
+    from sim_rig.node import ControllerPort, serve, warm_up
+    from sim_rig.simulator import Simulator
+
+    rig = load_rig()
+    cal = Calibration.from_rig(rig)
+    a, b = session.loopback_sessions(2)
+    raw_wall: dict[int, int] = {}
+    lat, lock = [], threading.Lock()
+
+    def on_raw(msg):
+        with lock:
+            raw_wall[msg.header.sequence] = msg.header.wall_time_ns
+
+    def on_frame(msg):
+        now = time.time_ns()
+        with lock:
+            t = raw_wall.get(msg.header.sequence)
+        if t is not None:
+            lat.append((now - t) / 1e9)
+
+    try:
+        dsvc = Service(b, rig.rig_id, "daq")
+        src = BusSource(b, rig.rig_id)
+        node = DaqNode(dsvc, cal, src)
+        with dsvc:
+            threading.Thread(target=src.run, args=(node.on_raw, dsvc.stop_event), daemon=True).start()
+            rsub = Subscriber(a, keys.raw(rig.rig_id), pb.RawBlock, on_raw, rig_id=rig.rig_id)
+            fsub = Subscriber(a, keys.frames(rig.rig_id), pb.FrameBlock, on_frame, rig_id=rig.rig_id)
+            time.sleep(0.5)
+            sim = Simulator(rig, seed=0, speed_hz=28.0)
+            warm_up(sim)
+            rsvc = Service(a, rig.rig_id, "sim_rig", source_clock=lambda: sim.time_s)
+            with rsvc:
+                port = ControllerPort(rsvc, CommandBook(Limits.from_rig(rig), simulated=True))
+                serve(rsvc, sim, port.book, port, rig.rig_id, 1.0, 100, duration_s)
+            time.sleep(0.5)
+            rsub.close()
+            fsub.close()
+    finally:
+        a.close()
+        b.close()
+    n_blocks = int(round(duration_s * REALTIME_BLOCKS_PER_S))
+    out = _percentiles(lat)
+    return [{"figure": "rig_to_daq_frames_latency", "unit": "ms", "value": out["median_ms"], **out,
+             "lost": n_blocks - len(lat), "note": "sim rig node at pace 1 -> daq -> frames, loopback"}]
+
+
 def run() -> list[dict]:
-    return bench_throughput() + bench_latency()
+    return bench_throughput() + bench_latency() + bench_rig_latency()
 
 
 if __name__ == "__main__":
