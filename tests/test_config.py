@@ -138,3 +138,15 @@ def test_exponent_floats_without_dot_are_numbers(tmp_path):
     text = p.read_text().replace("50000000.0", "5e7")
     p.write_text(text)
     assert load_rig(p).tdb("TDB1").contact_stiffness_n_per_m == 5e7
+
+
+def test_deploy_client_config_selects_client_mode_against_a_router():
+    import json
+
+    from bus.session import make_config
+
+    conf = make_config(str(REPO / "deploy" / "zenoh" / "service-client.json5"),
+                       ['connect/endpoints:["tcp/127.0.0.1:7448"]'])
+    assert json.loads(conf.get_json("mode")) == "client"
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7448"]
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
