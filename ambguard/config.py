@@ -89,6 +89,11 @@ class Controller:
     # Integrators start at the current that carries the static weight (the controller's own state
     # after lift-off), so a simulation does not begin with a drop.
     preload_integrators: bool
+    # Gain scheduling at the static operating point (sim_rig.amb.operating_point_compensation): each
+    # axis's PID output is scaled by k_i(bias)/k_i(I_static), plus a position-proportional current
+    # cancelling k_x(I_static) − k_x(bias), so the gravity-point loop equals the bias-point loop.
+    # Off by default (older YAML stays valid and means the plain PID).
+    operating_point_compensation: bool = False
 
 
 @dataclass(frozen=True)

@@ -82,3 +82,22 @@ def linearise(k: AmbConstants, gamma0_m: float = 0.0, control0_a: float = 0.0) -
     ki = (kf / ks) * (2 * ks * ip / math.cosh(ks * ip * ip) ** 2 / dp**2
                       + 2 * ks * im / math.cosh(ks * im * im) ** 2 / dm**2)
     return float(kx), float(ki)
+
+
+def operating_point_compensation(k: AmbConstants, currents_a) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis gain scale and negative-stiffness feed-forward (A/m) that make the loop at I_static the bias-point loop.
+
+    A controller scheduled on its static current (what a digital AMB controller's commissioning does):
+    u = scale·u_pid − kff·γ with scale = k_i(0)/k_i(I_s) and kff = (k_x(I_s) − k_x(0))/k_i(I_s). The
+    bearing force about the operating point is then k_x(I_s)·γ + k_i(I_s)·u = k_x(0)·γ + k_i(0)·u_pid:
+    the bias-point linear bearing (the feed-forward is sampled and held like every control current).
+    """
+    kx0, ki0 = linearise(k, 0.0, 0.0)
+    cur = np.asarray(currents_a, dtype=float).ravel()
+    scale = np.ones_like(cur)
+    kff = np.zeros_like(cur)
+    for i, ic in enumerate(cur):
+        kx, ki = linearise(k, 0.0, float(ic))
+        scale[i] = ki0 / ki
+        kff[i] = (kx - kx0) / ki
+    return scale, kff

@@ -418,12 +418,23 @@ def rig_model(rig, fe=None) -> RigModel:
                     unbalances=tuple(unb), weight_currents_a=wc)
 
 
+def _compensation(rig, k, current_a: float) -> tuple[float, float]:
+    """(gain scale, feed-forward A/m) of one axis at `current_a`: (1, 0) unless the rig's controller compensates."""
+    if not rig.controller.operating_point_compensation:
+        return 1.0, 0.0
+    scale, kff = amb_mod.operating_point_compensation(k, [current_a])
+    return float(scale[0]), float(kff[0])
+
+
 def linearise_bearings(rig, model: RigModel, speed_hz: float, gravity: bool = False) -> tuple[BearingLinearisation, ...]:
     """Each AMB as k_i·C_pid(iΩ) − k_x per axis, rotated onto x/y.
 
     gravity=False: the bias point (γ = 0, I_c = 0), as the paper does. gravity=True: γ = 0 (the
     integrator centres the journal) and I_c = the axis's weight current. k_x and k_i are even in
-    I_c, so two axes at ±45° carrying equal-magnitude weight currents stay isotropic.
+    I_c, so two axes at ±45° carrying equal-magnitude weight currents stay isotropic. With
+    rig.controller.operating_point_compensation the controller's gain scale and feed-forward at that
+    current are included (sim_rig.amb.operating_point_compensation), so the gravity point's bearing
+    equals the bias point's up to the hold on the feed-forward term.
     """
     k = amb_mod.constants_for(rig.amb)
     coef = pid_mod.coefficients(rig.controller)
@@ -435,7 +446,8 @@ def linearise_bearings(rig, model: RigModel, speed_hz: float, gravity: bool = Fa
         for u, ic in zip(units, cur, strict=True):
             ic0 = ic if gravity else 0.0
             kx, ki = amb_mod.linearise(k, 0.0, ic0)
-            z = complex(pid_mod.bearing_impedance(coef, kx, ki, speed_hz))
+            scale, kff = _compensation(rig, k, ic0)
+            z = complex(pid_mod.bearing_impedance(coef, kx, ki, speed_hz, scale, kff))
             Z += z * np.outer(u, u)
             kxs.append(kx)
             kis.append(ki)
@@ -470,7 +482,12 @@ def steady_rub(rig, speed_hz: float, *, gravity: bool = False, tdb: str = "TDB1"
     resp += [plane_response(Q, p.name, p.position_m, model.plane_dofs[p.name]) for p in rig.sensors.planes]
     here = next(r for r in resp if r.name == tdb)
     coef = pid_mod.coefficients(rig.controller)
-    cgain = complex(pid_mod.frequency_response(coef, speed_hz))
+    c_pid = complex(pid_mod.frequency_response(coef, speed_hz))
+    hold = complex(pid_mod.zero_order_hold(coef, speed_hz))
+    k = amb_mod.constants_for(rig.amb)
+    # Displacement-to-current gain per bearing and axis (the compensation's scale and feed-forward included).
+    cgain = [[sc * c_pid + ff * hold for sc, ff in (_compensation(rig, k, ic) for ic in b.operating_current_a)]
+             for b in brg]
     free_i = _current_amplitude(Q, model.amb_dofs, rig.amb.axis_angles_deg, cgain)
     root_i = ()
     if currents:
@@ -485,12 +502,15 @@ def steady_rub(rig, speed_hz: float, *, gravity: bool = False, tdb: str = "TDB1"
 
 
 def _current_amplitude(Q, amb_dofs, axis_angles_deg, cgain) -> float:
-    """Largest synchronous control-current amplitude over all AMB axes, |u| = 2|C(iΩ)·γ_axis| (A)."""
+    """Largest synchronous control-current amplitude over all AMB axes, |u| = 2|C(iΩ)·γ_axis| (A).
+
+    cgain: one complex C for every axis, or [bearing][axis] gains."""
     worst = 0.0
-    for ix, iy in amb_dofs:
-        for ang in axis_angles_deg:
+    for bi, (ix, iy) in enumerate(amb_dofs):
+        for ai, ang in enumerate(axis_angles_deg):
             a = _axis_unit(ang)
-            worst = max(worst, 2.0 * abs(cgain * (a[0] * Q[ix] + a[1] * Q[iy])))
+            g = cgain if isinstance(cgain, complex) else cgain[bi][ai]
+            worst = max(worst, 2.0 * abs(g * (a[0] * Q[ix] + a[1] * Q[iy])))
     return float(worst)
 
 

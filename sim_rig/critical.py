@@ -1,6 +1,7 @@
 """Critical speeds of the levitated rotor: full FE with the AMBs linearised (Eq. 2) and the discrete PID's frequency response.
 
-At whirl frequency f the bearing is the complex stiffness k_i·C(e^{iωTs})·ZOH − k_x (pid.bearing_impedance):
+At whirl frequency f the bearing is the complex stiffness k_i·C(e^{iωTs})·ZOH − k_x (pid.bearing_impedance,
+with the controller's operating-point compensation when the rig enables it):
 Re → stiffness, Im/ω → damping, at each axis, linearised at the static operating point (the weight
 current with gravity, or the bias point). A critical speed is a spin speed Ω at which a whirl
 mode's damped natural frequency equals Ω (forward: co-rotating; backward: counter-rotating).
@@ -27,12 +28,16 @@ def _bearing_kc(rig, fe, freq_hz, currents):
     Kb = np.zeros((fe.ndof, fe.ndof))
     Cb = np.zeros((fe.ndof, fe.ndof))
     w = 2 * math.pi * freq_hz
+    scale, kff = np.ones(len(currents)), np.zeros(len(currents))
+    if rig.controller.operating_point_compensation:
+        scale, kff = amb_mod.operating_point_compensation(k, currents)
     for bi, b in enumerate(rig.amb.bearings):
         n = fe.node_index(b.position_m)
         ix = [fe.dof(n, "x"), fe.dof(n, "y")]
         for a in range(2):
-            kx, ki = amb_mod.linearise(k, 0.0, float(currents[2 * bi + a]))
-            z = complex(pid_mod.bearing_impedance(c, kx, ki, freq_hz))
+            ax = 2 * bi + a
+            kx, ki = amb_mod.linearise(k, 0.0, float(currents[ax]))
+            z = complex(pid_mod.bearing_impedance(c, kx, ki, freq_hz, scale[ax], kff[ax]))
             Kb[np.ix_(ix, ix)] += z.real * np.outer(U[a], U[a])
             Cb[np.ix_(ix, ix)] += z.imag / w * np.outer(U[a], U[a])
     return Kb, Cb
@@ -58,7 +63,8 @@ def whirl_modes(rig, spin_hz: float, freq_hz: float, gravity: bool = True, fe=No
     return sorted(out)
 
 
-def first_critical_speeds(rig, gravity: bool = True, lo_hz: float = 10.0, hi_hz: float = 40.0) -> dict:
+def first_critical_speeds(rig, gravity: bool = True, lo_hz: float = 10.0, hi_hz: float = 40.0,
+                          grid_step_hz: float = 0.5) -> dict:
     """First forward and backward critical speeds (Hz): fixed points f(Ω) = Ω of the lowest mode of each sense
     with a mode shape bending through the mid-span (the flexural mode the paper quotes, §2.2)."""
     fe = build_rotor(rig)
@@ -73,7 +79,9 @@ def first_critical_speeds(rig, gravity: bool = True, lo_hz: float = 10.0, hi_hz:
     res = {}
     for name, d in (("forward_hz", 1.0), ("backward_hz", -1.0)):
         g = lambda s, d=d: mode_freq(s, d) - s  # noqa: E731
-        grid = np.linspace(lo_hz, hi_hz, 13)
+        # A 0.5 Hz grid: with heavy damping (large Kd or structural β) f(Ω) − Ω crosses zero
+        # steeply and a coarse grid (the former 13 points, 2.5 Hz) can step over the crossing.
+        grid = np.linspace(lo_hz, hi_hz, int(math.ceil((hi_hz - lo_hz) / grid_step_hz)) + 1)
         vals = [g(s) for s in grid]
         root = None
         for i in range(len(grid) - 1):

@@ -6,7 +6,8 @@ the caller (sim_rig.simulator.Simulator) so that blocks chain exactly.
 Per control sample k (t_k = t0 + k·Ts):
   1. probe volts from the state at t_k (+ the caller's seeded noise), keyphasor, truth channels;
   2. control: axis displacement from the AMB-plane probes, SMC estimator output added to it,
-     PID law of sim_rig.pid, + PSSC phasor + shock half-sine, clip at ±limit, held (ZOH) to t_{k+1};
+     PID law of sim_rig.pid, × the operating-point gain scale − its feed-forward (comp: 1, 0 when
+     off), + PSSC phasor + shock half-sine, clip at ±limit, held (ZOH) to t_{k+1};
   3. n_sub exponential steps (ETD2RK: exact linear part, nonlinear nodal forces — AMB remainder
      beyond the linearised negative stiffness, contact, unbalance — linear in time over the step
      between the start and a predicted end; gravity constant; transient term held).
@@ -110,7 +111,7 @@ def _forces(s, n, P, phidot, phiddot, phi, unb_scale, cur, ambp, kx, axis_u, tdb
 
 @njit(cache=True, fastmath=True)
 def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, dspeed_hz, P, Kst_r,
-              ambp, kx, axis_u, ilim, pidc, ctrl_T, amb_plane, pid_state, smc_state,
+              ambp, kx, axis_u, ilim, pidc, comp, ctrl_T, amb_plane, pid_state, smc_state,
               pssc_amp, pssc_phase, shock_dir, probe_u, plane_static, sens, offset, noise,
               tdb_c, tdb_p, shaft_r, raw, truth):
     n = P.shape[1]
@@ -192,6 +193,9 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                 pid_state[ax, 1] = d_pole * pid_state[ax, 1] + d_gain * (yk - pid_state[ax, 2])
                 pid_state[ax, 2] = yk
                 u = -(kp * yk + pid_state[ax, 0] + pid_state[ax, 1])
+                # Operating-point compensation (constants from statics; 1 and 0 when off): PID output
+                # scaled by k_i(bias)/k_i(I_static), minus the negative-stiffness feed-forward.
+                u = comp[ax, 0] * u - comp[ax, 1] * yk
                 if st[PSSC_ON] > 0.5:
                     ipssc = pssc_amp[ax] * math.cos(phi + pssc_phase[ax])
                     u += ipssc

@@ -48,16 +48,25 @@ def frequency_response(c: PidCoefficients, freq_hz, include_hold: bool = True):
     deriv = c.d_gain * (1.0 - zi) / (1.0 - c.d_pole * zi)
     gain = c.kp + integral + deriv
     if include_hold:
-        wt = w * c.ts_s
-        hold = np.where(wt > 0, (1.0 - np.exp(-1j * wt)) / np.where(wt > 0, 1j * wt, 1.0), 1.0)
-        gain = gain * hold
+        gain = gain * zero_order_hold(c, freq_hz)
     return gain
 
 
-def bearing_impedance(c: PidCoefficients, kx_n_per_m: float, ki_n_per_a: float, freq_hz):
+def zero_order_hold(c: PidCoefficients, freq_hz):
+    """(1 − e^{−iωTs})/(iωTs): the hold seen by the continuous rotor (1 at 0 Hz)."""
+    wt = 2.0 * np.pi * np.asarray(freq_hz, dtype=float) * c.ts_s
+    return np.where(wt > 0, (1.0 - np.exp(-1j * wt)) / np.where(wt > 0, 1j * wt, 1.0), 1.0)
+
+
+def bearing_impedance(c: PidCoefficients, kx_n_per_m: float, ki_n_per_a: float, freq_hz,
+                      scale: float = 1.0, kff_a_per_m: float = 0.0):
     """Linearised AMB as a complex stiffness k + iωd (N/m) at the given frequency: k_i·C(iω) − k_x.
 
     The rotor sees f = k_x·γ + k_i·u = −(k_i·C − k_x)·γ; Re is the effective stiffness, Im/ω the
-    effective damping.
+    effective damping. scale and kff_a_per_m: the operating-point compensation
+    (sim_rig.amb.operating_point_compensation), u = −(scale·C + kff·ZOH)·γ; the defaults are the plain PID.
     """
-    return ki_n_per_a * frequency_response(c, freq_hz) - kx_n_per_m
+    gain = scale * frequency_response(c, freq_hz)
+    if kff_a_per_m:
+        gain = gain + kff_a_per_m * zero_order_hold(c, freq_hz)
+    return ki_n_per_a * gain - kx_n_per_m

@@ -117,6 +117,11 @@ class Simulator:
         c = pid_mod.coefficients(rig.controller)
         self._pidc = np.array([c.kp, c.ki_ts, c.d_pole, c.d_gain])
         self._ilim = rig.amb.control_current_limit_a
+        # Operating-point compensation: constant per-axis (gain scale, feed-forward) from the statics.
+        self._comp = np.zeros((4, 2))
+        self._comp[:, 0] = 1.0
+        if rig.controller.operating_point_compensation:
+            self._comp[:, 0], self._comp[:, 1] = amb_mod.operating_point_compensation(k, self.static.axis_currents_a)
         # Probe geometry; the control axes read the probes of the plane at each AMB.
         planes = rig.sensors.planes
         self._probe_u = np.array([[math.sin(math.radians(pr.angle_deg)), math.cos(math.radians(pr.angle_deg))]
@@ -153,7 +158,8 @@ class Simulator:
         self.s = np.concatenate([m.eta_static, np.zeros(n)])
         self.pid_state = np.zeros((4, 3))  # integrator, filtered derivative, previous input per axis
         if rig.controller.preload_integrators:
-            self.pid_state[:, 0] = -self.static.axis_currents_a  # u = −I holds the weight
+            # u = −scale·I holds the weight (the feed-forward is zero at the static point).
+            self.pid_state[:, 0] = -self.static.axis_currents_a / self._comp[:, 0]
         self.smc_state = np.zeros((4, 2))
         self.pssc_amp = np.zeros(4)
         self.pssc_phase = np.zeros(4)
@@ -257,7 +263,7 @@ class Simulator:
         se = self.rig.sensors
         kn.run_block(n_samples, self.n_sub, self.ts, self.st, self.s, self._E, self._G0P, self._G1P, self._c0,
                      self._G0, self.SPEED_GRID_HZ, m.P, m.Kst_r, self._ambp, m.kx_axis, self._axis_u, self._ilim,
-                     self._pidc, self._ctrl_T, self._amb_plane, self.pid_state, self.smc_state,
+                     self._pidc, self._comp, self._ctrl_T, self._amb_plane, self.pid_state, self.smc_state,
                      self.pssc_amp, self.pssc_phase, self.shock_dir, self._probe_u, self._plane_static,
                      se.sensitivity_v_per_m, se.offset_v, noise, self._tdb_c, self._tdb_p,
                      self.fe.shaft_radius_m, raw, truth)
