@@ -35,20 +35,12 @@ N_TRUTH = 37  # 29 physics channels + the PSSC and SMC terms each axis added (tr
 
 
 @njit(cache=True, fastmath=True, inline="always")
-def _amb_force(gamma, ic, kf, ks, gap, bias):
-    ip = bias + ic
-    im = bias - ic
-    return (kf / ks) * (math.tanh(ks * ip * ip) / ((gap - gamma) * (gap - gamma))
-                        - math.tanh(ks * im * im) / ((gap + gamma) * (gap + gamma)))
-
-
-@njit(cache=True, fastmath=True)
-def _forces(s, n, P, phidot, phiddot, phi, unb_scale, cur, ambp, kx, axis_u, tdb_c, tdb_p, shaft_r, nod, rec):
+def _forces(s, n, P, phidot, phiddot, phi, unb_scale, tanh_pm, ambp, kx, axis_u, tdb_c, tdb_p, shaft_r, nod, rec):
     """Nodal forces (12, P-row order) at modal state s, beyond gravity and the linear AMB part; contact truth in rec."""
     for r in range(12):
         nod[r] = 0.0
     # AMBs: Eq. 2 along each axis minus the linear negative stiffness already in A.
-    kf, ks, gap, bias = ambp[0], ambp[1], ambp[2], ambp[3]
+    kf, ks, gap = ambp[0], ambp[1], ambp[2]
     for b in range(2):
         x = 0.0
         y = 0.0
@@ -60,7 +52,9 @@ def _forces(s, n, P, phidot, phiddot, phi, unb_scale, cur, ambp, kx, axis_u, tdb
             ux = axis_u[ax, 0]
             uy = axis_u[ax, 1]
             g = ux * x + uy * y
-            f = _amb_force(g, cur[ax], kf, ks, gap, bias) - kx[ax] * g
+            # Eq. 2 with the coil saturation terms of the held current (constant over the step).
+            f = (kf / ks) * (tanh_pm[ax, 0] / ((gap - g) * (gap - g)) - tanh_pm[ax, 1] / ((gap + g) * (gap + g))) \
+                - kx[ax] * g
             nod[2 * b] += f * ux
             nod[2 * b + 1] += f * uy
     # TDBs.
@@ -86,7 +80,8 @@ def _forces(s, n, P, phidot, phiddot, phi, unb_scale, cur, ambp, kx, axis_u, tdb
             ca = dx / r
             sa = dy / r
             ddelta = ca * vx + sa * vy
-            fn = tdb_p[i, 1] * delta ** tdb_p[i, 5] + tdb_p[i, 2] * ddelta
+            ex = tdb_p[i, 5]
+            fn = tdb_p[i, 1] * (delta if ex == 1.0 else delta ** ex) + tdb_p[i, 2] * ddelta
             if fn < 0.0:
                 fn = 0.0
             vt = vy * ca - vx * sa
@@ -119,6 +114,7 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
     h = ts / n_sub
     twopi = 2.0 * math.pi
     cur = np.zeros(4)
+    tanh_pm = np.zeros((4, 2))
     rec = np.zeros((3, 5))
     nod0 = np.zeros(12)
     nod1 = np.zeros(12)
@@ -206,6 +202,10 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                 elif u < -ilim:
                     u = -ilim
                 cur[ax] = u
+                ip = ambp[3] + u
+                im = ambp[3] - u
+                tanh_pm[ax, 0] = math.tanh(ambp[1] * ip * ip)
+                tanh_pm[ax, 1] = math.tanh(ambp[1] * im * im)
                 raw[8 + ax, k] = u
         raw[12, k] = s0
         raw[13, k] = 5.0 if kphi < st[KP_WIDTH] else 0.0
@@ -229,7 +229,7 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
             ua = 1.0 if tt >= st[UNB_RAMP_S] else 0.5 * (1.0 - math.cos(math.pi * tt / st[UNB_RAMP_S]))
             tt += h
             ub = 1.0 if tt >= st[UNB_RAMP_S] else 0.5 * (1.0 - math.cos(math.pi * tt / st[UNB_RAMP_S]))
-            _forces(s, n, P, va, phiddot, pa + st[UNB_PHASE], ua * st[UNB_ME], cur, ambp, kx,
+            _forces(s, n, P, va, phiddot, pa + st[UNB_PHASE], ua * st[UNB_ME], tanh_pm, ambp, kx,
                     axis_u, tdb_c, tdb_p, shaft_r, nod0, rec)
             if sub == 0:
                 for i in range(3):
@@ -290,7 +290,7 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
             else:
                 for r in range(S):
                     base[r] = (1.0 - wgt) * sa[r] + wgt * sb[r]
-            _forces(base, n, P, vb, phiddot, pb + st[UNB_PHASE], ub * st[UNB_ME], cur, ambp, kx,
+            _forces(base, n, P, vb, phiddot, pb + st[UNB_PHASE], ub * st[UNB_ME], tanh_pm, ambp, kx,
                     axis_u, tdb_c, tdb_p, shaft_r, nod1, rec)
             for j in range(12):
                 dn[j] = nod1[j] - nod0[j]
