@@ -51,18 +51,20 @@ def _solve_ivp_rtf(sim, window_s=0.01) -> float:
     ph0 = float(sim.st[kn.UNB_PHASE])
     nod = np.zeros(12)
     rec = np.zeros((3, 5))
-    cur = np.zeros(4)
+    tanh_pm = np.zeros((4, 2))  # the kernel's coil saturation terms of the held currents
+    ks, bias = sim._ambp[1], sim._ambp[3]
     w = 2 * math.pi * spd
     P12 = m.P[:12]
 
     def rhs(t, y):
-        kn._forces(y, n, m.P, w, 0.0, phi + w * t + ph0, me, cur, sim._ambp, m.kx_axis, sim._axis_u,
+        kn._forces(y, n, m.P, w, 0.0, phi + w * t + ph0, me, tanh_pm, sim._ambp, m.kx_axis, sim._axis_u,
                    sim._tdb_c, sim._tdb_p, sim.fe.shaft_radius_m, nod, rec)
         out = A @ y
         out[n:] += m.fg_r + P12.T @ nod
         return out
 
     steps = int(round(window_s / sim.ts))
+    rhs(0.0, s)  # compile (or load) the force kernel for this call signature outside the timing
     t0 = time.perf_counter()
     for _ in range(steps):
         for b in range(2):
@@ -74,7 +76,8 @@ def _solve_ivp_rtf(sim, window_s=0.01) -> float:
                 pid_state[ax, 0] += c.ki_ts * yk
                 pid_state[ax, 1] = c.d_pole * pid_state[ax, 1] + c.d_gain * (yk - pid_state[ax, 2])
                 pid_state[ax, 2] = yk
-                cur[ax] = np.clip(-(c.kp * yk + pid_state[ax, 0] + pid_state[ax, 1]), -4.3, 4.3)
+                u = np.clip(-(c.kp * yk + pid_state[ax, 0] + pid_state[ax, 1]), -4.3, 4.3)
+                tanh_pm[ax] = np.tanh(ks * (bias + u) ** 2), np.tanh(ks * (bias - u) ** 2)
         sol = solve_ivp(rhs, (0.0, sim.ts), s, method="RK45", rtol=1e-6, atol=1e-12)
         s = sol.y[:, -1]
         phi += w * sim.ts
