@@ -1,6 +1,6 @@
 """Benchmark runner: discovers bench/bench_*.py, runs each module's `run() -> list[dict]` and prints
 every figure as one JSON line. Figures are ratios against a baseline measured in the same run,
-never wall-clock limits (the machine is shared)."""
+never wall-clock limits (the machine is shared). Every figure has `name`, `value` and `unit`."""
 
 from __future__ import annotations
 
@@ -37,6 +37,10 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         try:
             figures = importlib.import_module(f"bench.{name}").run()
+            for fig in figures:
+                missing = {"name", "value", "unit"} - set(fig)
+                if missing:
+                    raise ValueError(f"figure {fig} lacks {sorted(missing)}")
         except Exception:
             failed += 1
             traceback.print_exc()

@@ -54,14 +54,14 @@ def run() -> list[dict]:
     mp = _best_of(lambda: an.rub_map(rig, speeds, model=model), 3)
     mp_grid = _best_of(lambda: an.rub_map(rig, speeds, model=model, edge_tol_hz=1e9), 3)
     return [
-        {"name": "fe_model_build", "seconds": round(build_s, 4), "ndof": ndof},
-        {"name": "one_speed_steady_rub", "milliseconds": round(one * 1e3, 3), "n_phase": an.DEFAULT_N_PHASE,
+        {"name": "fe_model_build", "value": round(build_s, 4), "unit": "s", "ndof": ndof},
+        {"name": "one_speed_steady_rub", "value": round(one * 1e3, 3), "unit": "ms", "n_phase": an.DEFAULT_N_PHASE,
          "ndof": ndof},
-        {"name": "one_speed_without_root_currents", "milliseconds": round(one_nocur * 1e3, 3)},
-        {"name": "one_speed_per_phi_baseline", "milliseconds": round(base * 1e3, 3),
+        {"name": "one_speed_without_root_currents", "value": round(one_nocur * 1e3, 3), "unit": "ms"},
+        {"name": "one_speed_per_phi_baseline", "value": round(base * 1e3, 3), "unit": "ms",
          "speedup_vs_baseline": round(base / one, 1)},
-        {"name": "map_100_speeds_refined_edges", "seconds": round(mp, 4)},
-        {"name": "map_100_speeds_grid_only", "seconds": round(mp_grid, 4)},
+        {"name": "map_100_speeds_refined_edges", "value": round(mp, 4), "unit": "s"},
+        {"name": "map_100_speeds_grid_only", "value": round(mp_grid, 4), "unit": "s"},
     ]
 
 

@@ -55,10 +55,10 @@ def bench_codec() -> list[dict]:
     json_rate = _rate(json_roundtrip)
     size = len(codec.encode(codec.raw_block(h, SAMPLE_RATE_HZ, data)))
     return [
-        {"figure": "raw_block_encode_decode", "unit": "blocks/s", "value": round(proto_rate),
+        {"name": "raw_block_encode_decode", "unit": "blocks/s", "value": round(proto_rate),
          "block": f"{len(codec.RAW_CHANNELS)}x{N_SAMPLES}", "bytes": size},
-        {"figure": "raw_block_json_encode_decode", "unit": "blocks/s", "value": round(json_rate)},
-        {"figure": "raw_block_proto_vs_json", "unit": "ratio", "value": round(proto_rate / json_rate, 2),
+        {"name": "raw_block_json_encode_decode", "unit": "blocks/s", "value": round(json_rate)},
+        {"name": "raw_block_proto_vs_json", "unit": "ratio", "value": round(proto_rate / json_rate, 2),
          "needed_blocks_per_s": registry.BLOCK_RATE_HZ},
     ]
 
@@ -108,11 +108,11 @@ def bench_loopback(duration_s: float = 5.0) -> list[dict]:
     lost = sorted(set(range(1, n + 1)) - got)
     lat = np.asarray(latencies)
     return [
-        {"figure": "loopback_raw_latency_median", "unit": "ms", "value": round(float(np.median(lat)), 3),
+        {"name": "loopback_raw_latency_median", "unit": "ms", "value": round(float(np.median(lat)), 3),
          "blocks": n, "rate_blocks_per_s": registry.BLOCK_RATE_HZ, "duration_s": duration_s},
-        {"figure": "loopback_raw_latency_p99", "unit": "ms",
+        {"name": "loopback_raw_latency_p99", "unit": "ms",
          "value": round(float(np.percentile(lat, 99)), 3)},
-        {"figure": "loopback_raw_lost", "unit": "blocks", "value": len(lost), "first_lost": lost[:10],
+        {"name": "loopback_raw_lost", "unit": "blocks", "value": len(lost), "first_lost": lost[:10],
          "gaps_seen_by_subscriber": sub.gaps, "decode_errors": sub.decode_errors},
     ]
 

@@ -81,19 +81,19 @@ def bench_throughput() -> list[dict]:
         n_written = rec.totals["messages"]
     both = 1.0 / (1.0 / cal_rate + 1.0 / rec_rate)
     return [
-        {"figure": "daq_calibrate_check_encode", "unit": "x real time", "value": round(cal_rate / REALTIME_BLOCKS_PER_S, 1),
+        {"name": "daq_calibrate_check_encode", "unit": "x real time", "value": round(cal_rate / REALTIME_BLOCKS_PER_S, 1),
          "blocks_per_s": round(cal_rate), "block": "14x100"},
-        {"figure": "naive_python_calibrate_baseline", "unit": "x real time",
+        {"name": "naive_python_calibrate_baseline", "unit": "x real time",
          "value": round(naive_rate / REALTIME_BLOCKS_PER_S, 1), "blocks_per_s": round(naive_rate)},
-        {"figure": "daq_core_calibrate_check", "unit": "x real time",
+        {"name": "daq_core_calibrate_check", "unit": "x real time",
          "value": round(core_rate / REALTIME_BLOCKS_PER_S, 1), "blocks_per_s": round(core_rate)},
-        {"figure": "daq_core_vs_naive_python", "unit": "ratio", "value": round(core_rate / naive_rate, 1),
+        {"name": "daq_core_vs_naive_python", "unit": "ratio", "value": round(core_rate / naive_rate, 1),
          "note": "core also runs the four sensor checks; the baseline only calibrates"},
-        {"figure": "daq_pipeline_vs_naive_python", "unit": "ratio", "value": round(cal_rate / naive_rate, 1),
+        {"name": "daq_pipeline_vs_naive_python", "unit": "ratio", "value": round(cal_rate / naive_rate, 1),
          "note": "pipeline adds FrameBlock building and strict encoding (bus.codec)"},
-        {"figure": "record_raw_plus_frame", "unit": "x real time", "value": round(rec_rate / REALTIME_BLOCKS_PER_S, 1),
+        {"name": "record_raw_plus_frame", "unit": "x real time", "value": round(rec_rate / REALTIME_BLOCKS_PER_S, 1),
          "blocks_per_s": round(rec_rate), "bytes_per_message_on_disk": round(size / max(n_written, 1))},
-        {"figure": "daq_calibrate_plus_record_one_core", "unit": "x real time",
+        {"name": "daq_calibrate_plus_record_one_core", "unit": "x real time",
          "value": round(both / REALTIME_BLOCKS_PER_S, 1)},
     ]
 
@@ -161,10 +161,10 @@ def bench_latency(n_blocks: int = 300) -> list[dict]:
         b.close()
     out_e2e, out_hop = _percentiles(e2e), _percentiles(hop)
     return [
-        {"figure": "publisher_daq_frames_latency", "unit": "ms", "value": out_e2e["median_ms"], **out_e2e,
+        {"name": "publisher_daq_frames_latency", "unit": "ms", "value": out_e2e["median_ms"], **out_e2e,
          "lost": n_blocks - len(e2e)},
-        {"figure": "bare_bus_hop_latency_baseline", "unit": "ms", "value": out_hop["median_ms"], **out_hop},
-        {"figure": "daq_round_trip_vs_bus_hop_median", "unit": "ratio",
+        {"name": "bare_bus_hop_latency_baseline", "unit": "ms", "value": out_hop["median_ms"], **out_hop},
+        {"name": "daq_round_trip_vs_bus_hop_median", "unit": "ratio",
          "value": round(out_e2e["median_ms"] / max(out_hop["median_ms"], 1e-6), 1)},
     ]
 
@@ -217,7 +217,7 @@ def bench_rig_latency(duration_s: float = 3.0) -> list[dict]:
         b.close()
     n_blocks = int(round(duration_s * REALTIME_BLOCKS_PER_S))
     out = _percentiles(lat)
-    return [{"figure": "rig_to_daq_frames_latency", "unit": "ms", "value": out["median_ms"], **out,
+    return [{"name": "rig_to_daq_frames_latency", "unit": "ms", "value": out["median_ms"], **out,
              "lost": n_blocks - len(lat), "note": "sim rig node at pace 1 -> daq -> frames, loopback"}]
 
 
