@@ -91,10 +91,10 @@ class CommandBook:
     simulated: bool
     pssc: Pssc | None = None
     smc: Smc | None = None
-    # Actions for the rig to take once (speed set-points and shocks), in order of acceptance.
+    # Actions for the rig to take once (speed set-points and shocks), in order of acceptance. A
+    # scheduled shock stays here until it is due, so CancelAll can still withdraw it.
     pending_speed: SpeedSetpoint | None = None
     pending_shocks: list[ShockRequest] = field(default_factory=list)
-    lapsed: list[str] = field(default_factory=list)  # ids that lapsed on their TTL (for logs)
     _seen: deque = field(default_factory=lambda: deque(maxlen=4096))
 
     def submit(self, cmd: pb.ControllerCommand, now_s: float) -> Decision:
@@ -132,18 +132,21 @@ class CommandBook:
         if self.smc is not None and now_s >= self.smc.expires_at_s:
             out.append(self.smc.command_id)
             self.smc = None
-        self.lapsed.extend(out)
         return out
 
     def next_expiry_s(self) -> float:
         times = [c.expires_at_s for c in (self.pssc, self.smc) if c is not None]
         return min(times) if times else math.inf
 
-    def take_actions(self) -> tuple[SpeedSetpoint | None, list[ShockRequest]]:
-        speed, shocks = self.pending_speed, list(self.pending_shocks)
-        self.pending_speed = None
-        self.pending_shocks.clear()
-        return speed, shocks
+    def take_actions(self, until_s: float = math.inf) -> tuple[SpeedSetpoint | None, list[ShockRequest]]:
+        """The pending speed set-point, and the shocks due before controller time `until_s` (an
+        unscheduled shock is due at once); later shocks stay pending."""
+        speed, self.pending_speed = self.pending_speed, None
+        due, later = [], []
+        for s in self.pending_shocks:
+            (due if s.at_time_s is None or s.at_time_s < until_s else later).append(s)
+        self.pending_shocks = later
+        return speed, due
 
     # -- checks ---------------------------------------------------------------------------------
     def _check_common(self, cmd: pb.ControllerCommand) -> Decision | None:

@@ -5,7 +5,7 @@ simulation truth on its own key. It never blocks on a slow subscriber (data publ
 a subscriber that misses blocks sees sequence gaps). Commands arrive on `cmd/controller`, are
 judged by the pure `CommandBook` at the controller's own clock (simulation time) between blocks,
 and every one is answered on `ack/controller`. A TTL that lapses inside a block splits the block
-so the compensation stops on the exact sample.
+so the compensation stops on the exact sample; a scheduled shock is armed in the block it falls in.
 """
 
 from __future__ import annotations
@@ -76,6 +76,10 @@ class ControllerPort:
                 log.warning("command %s from %s: %s", cmd.command_id, cmd.issuer, d.reason)
                 self.event(pb.EVENT_KIND_COMMAND_REJECTED, pb.SEVERITY_WARNING, now_s,
                            f"{cmd.command_id} from {cmd.issuer}: {d.reason}")
+        return self.expire(now_s)
+
+    def expire(self, now_s: float) -> list[str]:
+        """Lapse the compensation whose TTL ended by `now_s`; counted and logged."""
         lapsed = self.book.expire(now_s)
         if lapsed:
             self.svc.count("commands_lapsed", len(lapsed))
@@ -88,17 +92,19 @@ class ControllerPort:
                                   kind=kind, severity=severity, text=text, value=value, unit=unit))
 
 
-def _apply(book: CommandBook, sim, port: ControllerPort, now_s: float) -> None:
-    """Set the simulator's compensation inputs from the book's live commands, and run one-off actions."""
+def _apply(book: CommandBook, sim, port: ControllerPort, now_s: float, until_s: float) -> None:
+    """Set the simulator's compensation inputs from the book's live commands, and run the one-off
+    actions due before `until_s` (the end of the stretch about to be simulated)."""
     if book.pssc is not None:
         sim.set_pssc(np.array(book.pssc.amplitudes_a), np.array(book.pssc.phases_rad), True)
     else:
-        sim.set_pssc(np.zeros(4), np.zeros(4), False)
+        n_axes = len(book.limits.axis_names)
+        sim.set_pssc(np.zeros(n_axes), np.zeros(n_axes), False)
     if book.smc is not None:
         sim.set_smc(True, book.smc.epsilon_per_s)
     else:
         sim.set_smc(False)
-    speed, shocks = book.take_actions()
+    speed, shocks = book.take_actions(until_s)
     if speed is not None:
         sim.set_speed(speed.setpoint_hz, speed.ramp_hz_per_s)
     for s in shocks:
@@ -110,21 +116,23 @@ def _apply(book: CommandBook, sim, port: ControllerPort, now_s: float) -> None:
 def advance_block(sim, book: CommandBook, port: ControllerPort, n_samples: int):
     """Advance one block, splitting it where a command's TTL lapses so compensation ends on its sample."""
     ts = sim.ts
+    # The simulation clock is a float sum of steps: judge expiry with a millionth of a sample of
+    # slack so a TTL that ends exactly on a sample ends on that sample, not one later. The split
+    # below uses the same slack, so a TTL a hair past a sample boundary is not run one sample long.
+    slack = 1e-6
     parts = []
     done = 0
     while done < n_samples:
         now = sim.time_s
-        # The simulation clock is a float sum of steps: judge expiry with a millionth of a sample of
-        # slack so a TTL that ends exactly on a sample ends on that sample, not one later.
         if done == 0:
             port.poll(now)  # commands are taken at block boundaries
-        book.expire(now + 1e-6 * ts)  # inside a block only TTLs can change anything
-        _apply(book, sim, port, now)
+        port.expire(now + slack * ts)  # inside a block only TTLs can change anything
         left = n_samples - done
+        _apply(book, sim, port, now, now + (left - slack) * ts)
         nxt = book.next_expiry_s()
         step = left
         if math.isfinite(nxt):
-            k = math.ceil((nxt - now) / ts - 1e-9)
+            k = math.ceil((nxt - now) / ts - slack)
             step = max(1, min(left, k))
         parts.append(sim.advance(step))
         done += step

@@ -148,3 +148,87 @@ def test_warm_up_leaves_the_simulation_exactly_where_it_was():
     assert a.t0_s == b.t0_s == 0.0
     np.testing.assert_array_equal(a.raw, b.raw)  # same state and the same noise sequence
     np.testing.assert_array_equal(a.truth, b.truth)
+
+
+class _FakeSim:
+    """Records, per simulated sample, whether PSSC was on and which shocks were armed (no physics)."""
+
+    def __init__(self, ts=TS):
+        self.ts, self.k, self.pssc_on, self.per_sample, self.armed = ts, 0, False, [], []
+
+    @property
+    def time_s(self):
+        return self.k * self.ts
+
+    def set_pssc(self, amplitudes_a, phases_rad, enabled):
+        assert len(amplitudes_a) == len(RIG.axis_names)
+        self.pssc_on = enabled
+
+    def set_smc(self, enabled, epsilon=None):
+        pass
+
+    def trigger_shock(self, phase_deg, at_time_s=None, amplitude_a=None, duration_s=None):
+        self.armed.append((self.time_s, at_time_s))
+
+    def advance(self, n):
+        self.per_sample += [self.pssc_on] * n
+        self.k += n
+        return n
+
+
+class _FakeService:
+    """What ControllerPort needs of a Service, without a session: commands are fed to its queue."""
+
+    rig_id, name = RIG.rig_id, "sim_rig"
+
+    def __init__(self):
+        self.counters, self.sent = {}, []
+
+    def publisher(self, key, msg_type):
+        return type("Pub", (), {"put": lambda _self, msg: self.sent.append(msg)})()
+
+    def subscribe(self, key, msg_type, handler):
+        pass
+
+    def count(self, name, n=1):
+        self.counters[name] = self.counters.get(name, 0) + n
+
+
+def _port():
+    from sim_rig.node import ControllerPort
+
+    book = CommandBook(Limits.from_rig(RIG), simulated=True)
+    return book, ControllerPort(_FakeService(), book)
+
+
+def test_a_ttl_shorter_than_a_block_stops_compensation_on_its_sample_and_is_counted():
+    from sim_rig.node import advance_block
+
+    sim = _FakeSim()
+    book, port = _port()
+    port._queue.put(_cmd("short", 35 * TS, _pssc(0.3)))  # 35 samples: lapses inside the first block
+    assert sum(advance_block(sim, book, port, 100)) == 100
+    assert sim.per_sample == [True] * 35 + [False] * 65
+    assert port.svc.counters["commands_lapsed"] == 1 and book.pssc is None
+
+
+def test_a_scheduled_shock_is_armed_in_its_block_and_cancel_all_withdraws_it_before():
+    from sim_rig.node import advance_block
+
+    sim = _FakeSim()
+    book, port = _port()
+    shock = pb.ShockCommand(amplitude_a=1.0, duration_s=0.012, phase_deg=0.0, at_time_s=250 * TS)
+    port._queue.put(_cmd("s1", RIG.relevitation.max_command_ttl_s, {"shock": shock}))
+    advance_block(sim, book, port, 100)
+    assert sim.armed == [] and len(book.pending_shocks) == 1  # due in the third block, still cancellable
+    advance_block(sim, book, port, 100)
+    advance_block(sim, book, port, 100)
+    assert sim.armed == [(200 * TS, 250 * TS)]
+    sim2 = _FakeSim()
+    book2, port2 = _port()
+    port2._queue.put(_cmd("s1", RIG.relevitation.max_command_ttl_s, {"shock": shock}))
+    advance_block(sim2, book2, port2, 100)
+    port2._queue.put(_cmd("c", 0.1, {"cancel_all": pb.CancelAll()}))
+    for _ in range(3):
+        advance_block(sim2, book2, port2, 100)
+    assert sim2.armed == [] and book2.pending_shocks == []
