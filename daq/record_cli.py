@@ -24,7 +24,7 @@ from bus import ambguard_pb2 as pb
 from bus import codec, keys, registry
 from bus.service import Service
 from bus.session import add_zenoh_args, session_from_args
-from bus.subscriber import RateLimitedLogger
+from bus.subscriber import RateLimitedLogger, SequenceTracker
 from daq.calibration import Calibration
 from daq.recording import Embedded, RecorderError, RotatingRecorder
 
@@ -52,7 +52,6 @@ class Recorder:
         self.q: queue.Queue = queue.Queue(queue_capacity)
         self.counters = {"received": 0, "written": 0, "decode_errors": 0, "queue_overflows": 0,
                          "gaps": 0}
-        from bus.subscriber import SequenceTracker
         self.sequences = SequenceTracker()
         self.error: RecorderError | None = None
         self.rlog = RateLimitedLogger(log)
@@ -98,6 +97,9 @@ class Recorder:
         except RecorderError as e:
             self.error = e
             log.critical("recorder stopped: %s", e)
+        except Exception as e:  # a bug must not end the recording silently with exit status 0
+            self.error = RecorderError(f"writer failed: {e!r}")
+            log.critical("recorder stopped: writer failed", exc_info=True)
 
     @property
     def alive(self) -> bool:
@@ -112,6 +114,12 @@ class Recorder:
                 pass
         self._stop.set()
         self._thread.join(30.0)
+        if self._thread.is_alive():
+            # Still draining: finishing the file from this thread would race the writer (the MCAP
+            # writer is single-threaded). The file stays `.mcap.active`, salvageable by `recover`.
+            self.error = RecorderError("writer still draining after 30 s; file left unfinished "
+                                       f"({self.writer.current.path if self.writer.current else '?'})")
+            return
         if self.error is None:
             try:
                 self.writer.close(reason)

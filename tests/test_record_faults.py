@@ -147,3 +147,28 @@ def test_plan_retention_by_age_and_size_spares_contact_files():
     assert plan_retention(f, None, 25.0, 60.0) == [Path("f1"), Path("f2"), Path("f3")]
     assert plan_retention(f, 10_000, 1_000.0, 60.0) == []
     assert plan_retention(f, 0, None, 60.0) == [Path(f"f{i}") for i in range(1, 6)]
+
+
+def test_an_unexpected_writer_failure_is_an_error_not_a_silent_stop():
+    from daq.record_cli import Recorder
+
+    class BrokenWriter:
+        current = None
+
+        def write(self, *a):
+            raise ValueError("a bug in the writer")
+
+        def tick(self):
+            pass
+
+        def close(self, reason):
+            raise AssertionError("close must not run after the writer failed")
+
+    rec = Recorder(None, EMB.rig_id, BrokenWriter())
+    rec._thread.start()  # the writer thread alone: no subscriptions needed
+    raw, _ = synthetic.block(CAL, 0)
+    msg = synthetic.raw_message(EMB.rig_id, 0, raw)
+    rec.q.put((keys.raw(EMB.rig_id), pb.RawBlock, codec.encode(msg), 0))
+    assert wait_for(lambda: not rec.alive, 10.0)
+    rec.stop()
+    assert isinstance(rec.error, recording.RecorderError) and "a bug in the writer" in str(rec.error)
