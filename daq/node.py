@@ -17,6 +17,7 @@ from bus import ambguard_pb2 as pb
 from bus import codec, keys
 from bus.service import Service
 from bus.session import add_zenoh_args, session_from_args
+from bus.subscriber import RateLimitedLogger
 from daq import recording
 from daq.calibration import Calibration, CheckLimits, DaqCore, Frame
 from daq.reorder import ReorderWindow
@@ -55,7 +56,7 @@ class DaqNode:
         self.published = 0
         self.invalid_frames = 0
         self.process_errors = 0
-        self._lock = threading.Lock()
+        self.rlog = RateLimitedLogger(log)
         svc.add_counter_source(self.counters, replace_subscribers=True)  # Health reports the node's counters
 
     def counters(self) -> dict[str, int]:
@@ -70,17 +71,18 @@ class DaqNode:
             h = raw.header
             f = self.core.process(h.sequence, h.source_time_s, raw.sample_rate_hz, raw.channel_names,
                                   codec.block_array(raw))
-            valid = f.valid and h.valid
             msg = frame_message(self.rig_id, f, self.channels, raw_valid=h.valid)
             if self.raw_out is not None:
                 self.raw_out.put(raw)
             self.frames.put(msg)
-        except (codec.DecodeError, ValueError) as e:  # a block we cannot turn into a frame: counted
+        except Exception as e:  # a block we cannot turn into a frame is counted; it must not end
+            # the UDP or replay source thread (daq would stop, with exit status 0)
             self.process_errors += 1
-            log.warning("block %s not processed: %s", raw.header.sequence, e)
+            self.rlog.warning("process", "block %s not processed: %r (total %d)", raw.header.sequence, e,
+                              self.process_errors)
             return
         self.published += 1
-        self.invalid_frames += not valid
+        self.invalid_frames += not msg.header.valid
 
     def on_truth(self, msg: pb.TruthBlock) -> None:
         if self.truth_out is not None:

@@ -173,3 +173,32 @@ def test_bus_source_calibrates_flags_bad_sensors_and_survives_malformed_messages
     finally:
         a.close()
         b.close()
+
+
+def test_a_block_the_core_cannot_process_is_counted_and_the_next_still_published():
+    class Svc:
+        rig_id = RIG.rig_id
+
+        def __init__(self):
+            self.sent = []
+
+        def publisher(self, key, msg_type, **kw):
+            return type("Pub", (), {"put": lambda _self, msg: self.sent.append(msg)})()
+
+        def add_counter_source(self, *a, **kw):
+            pass
+
+    svc = Svc()
+    node = DaqNode(svc, CAL, BusSource(None, RIG.rig_id))
+    raw, _ = synthetic.block(CAL, 0)
+    good = synthetic.raw_message(RIG.rig_id, 0, raw)
+    real_process = node.core.process
+
+    def broken(*a):
+        raise IndexError("a bug in the core")
+
+    node.core.process = broken
+    node.on_raw(good)  # an unexpected exception type: counted, not raised into the source thread
+    node.core.process = real_process
+    node.on_raw(synthetic.raw_message(RIG.rig_id, 1, synthetic.block(CAL, 1)[0]))
+    assert node.process_errors == 1 and node.published == 1 and len(svc.sent) == 1
