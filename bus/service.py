@@ -83,7 +83,7 @@ class Service:
         """Report a core's own counters in Health. With `replace_subscribers` the subscribers' generic
         counters are left out (the core already counts what it received, under its own names)."""
         self._counter_sources.append(source)
-        self._subscriber_counters = not replace_subscribers
+        self._subscriber_counters = self._subscriber_counters and not replace_subscribers
 
     def all_counters(self) -> dict[str, int]:
         with self._lock:
@@ -95,7 +95,7 @@ class Service:
             return out
         for sub in self._subs:
             for k, v in sub.counters().items():
-                out[f"{k}"] = out.get(k, 0) + v
+                out[k] = out.get(k, 0) + v
         return out
 
     # -- lifecycle ------------------------------------------------------------------------------

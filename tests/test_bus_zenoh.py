@@ -226,3 +226,11 @@ def test_service_in_process_stops_on_request_and_drops_token(sessions):
         assert svc.stop_event.wait(5.0)
     assert wait_for(lambda: not any(r.ok for r in b.liveliness().get(keys.health_token(RIG, "inproc"),
                                                                      timeout=0.5)), 5.0)
+
+
+def test_a_later_counter_source_does_not_bring_back_replaced_subscriber_counters():
+    svc = Service(None, "counter-rig", "svc")  # counters need no session
+    svc._subs.append(type("Sub", (), {"counters": lambda self: {"received": 7}})())
+    svc.add_counter_source(lambda: {"blocks": 3}, replace_subscribers=True)
+    svc.add_counter_source(lambda: {"extra": 1})
+    assert svc.all_counters() == {"blocks": 3, "extra": 1}
