@@ -41,8 +41,8 @@ def print_rig(rig) -> None:
 
 
 def _spawn(args: list[str], log_path: Path) -> subprocess.Popen:
-    log = open(log_path, "w")  # noqa: SIM115 - closed with the process
-    return subprocess.Popen([sys.executable, "-m", "ambguard.cli", *args], stdout=log, stderr=subprocess.STDOUT)
+    with open(log_path, "w") as log:  # the child holds its own copy of the descriptor
+        return subprocess.Popen([sys.executable, "-m", "ambguard.cli", *args], stdout=log, stderr=subprocess.STDOUT)
 
 
 def run(args: argparse.Namespace) -> int:
