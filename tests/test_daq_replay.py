@@ -97,15 +97,22 @@ def test_replay_republishes_the_recorded_frames_in_order_under_the_replay_id(rec
     assert [m.header.sequence for m in raw.snapshot()] == [f.header.sequence for f in recorded], out
 
 
-@pytest.mark.parametrize("speed, lo_s, hi_s", [(4.0, 0.30, 1.2), (None, 0.0, 0.5)])
-def test_replay_source_paces_by_recorded_time(recording, speed, lo_s, hi_s):
+@pytest.mark.parametrize("speed", [4.0, None])
+def test_replay_source_paces_by_recorded_time(recording, speed):
     path, recorded = recording
     got, truth = [], []
-    src = ReplaySource(path, "paced-replay", speed, on_truth=truth.append)
-    t0 = time.monotonic()
+    # A clock that only the source's sleeps advance: the pacing is checked exactly, and a busy
+    # machine (decode time) cannot make the test fail.
+    now = [0.0]
+
+    def sleep(dt):
+        assert dt > 0
+        now[0] += dt
+
+    src = ReplaySource(path, "paced-replay", speed, on_truth=truth.append, clock=lambda: now[0], sleep=sleep)
     src.run(got.append, threading.Event())
-    elapsed = time.monotonic() - t0
-    # the recording spans 1.49 s of log time: 0.37 s at 4x; as fast as possible is decode-bound
-    assert lo_s <= elapsed <= hi_s
+    # the raw blocks span (N_BLOCKS - 1) x 10 ms of log time (fixture): 1.49 s / 4 at 4x; none at max
+    span_s = (N_BLOCKS - 1) * 0.010
+    assert now[0] == pytest.approx(span_s / speed if speed else 0.0, abs=1e-9)
     assert [m.header.sequence for m in got] == [f.header.sequence for f in recorded]
     assert {m.header.rig_id for m in got + truth} == {"paced-replay"} and len(truth) == len(got)
