@@ -64,6 +64,10 @@ class Disk:
 class AmbBearing:
     name: str
     position_m: float
+    # Per-bearing multipliers on the controller's Kp and Kd (both axes of this AMB), for mode shape.
+    # Default 1.0: every bearing runs the common `controller` gains.
+    kp_scale: float = 1.0
+    kd_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -94,6 +98,11 @@ class Controller:
     # cancelling k_x(I_static) − k_x(bias), so the gravity-point loop equals the bias-point loop.
     # Off by default (older YAML stays valid and means the plain PID).
     operating_point_compensation: bool = False
+    # Exact force linearisation (sim_rig.amb.linearised_current): per axis and sample the coil current
+    # is solved from Eq. 2 so that the magnet delivers the bias-point linear force k_x·γ + k_i·u (u the
+    # PID law's output, its integrator carrying the static weight force), clipped at the current limit.
+    # Off by default; excludes operating_point_compensation (it does the same job exactly).
+    force_linearisation: bool = False
 
 
 @dataclass(frozen=True)
@@ -334,11 +343,17 @@ def _validate(rig: Rig, file) -> None:
     for i, b in enumerate(a.bearings):
         unique(f"amb.bearings[{i}].name", b.name)
         on_shaft(f"amb.bearings[{i}].position_m", b.position_m)
+        _positive(file, f"amb.bearings[{i}].kp_scale", b.kp_scale)
+        if b.kd_scale < 0:
+            raise ConfigError(file, f"amb.bearings[{i}].kd_scale", f"must be >= 0, got {b.kd_scale}")
     c = rig.controller
     for n in ("sample_rate_hz", "kp_a_per_m", "derivative_filter_hz"):
         _positive(file, f"controller.{n}", getattr(c, n))
     if c.ki_a_per_m_s < 0 or c.kd_a_s_per_m < 0:
         raise ConfigError(file, "controller.kd_a_s_per_m", "PID gains must be >= 0")
+    if c.force_linearisation and c.operating_point_compensation:
+        raise ConfigError(file, "controller.force_linearisation",
+                          "excludes operating_point_compensation (choose one way to reach the bias-point loop)")
     if c.derivative_filter_hz >= c.sample_rate_hz / 2:
         raise ConfigError(file, "controller.derivative_filter_hz", "must be below the Nyquist frequency")
     if not rig.tdbs:

@@ -101,3 +101,52 @@ def operating_point_compensation(k: AmbConstants, currents_a) -> tuple[np.ndarra
         scale[i] = ki0 / ki
         kff[i] = (kx - kx0) / ki
     return scale, kff
+
+
+def loop_compensation(k: AmbConstants, ctrl, currents_a) -> tuple[np.ndarray, np.ndarray]:
+    """The small-signal (gain scale, feed-forward) the rig's controller applies at its static currents.
+
+    Plain PID: (1, 0). operating_point_compensation: as above. force_linearisation: the same numbers
+    exactly — solving Eq. 2 per sample for k_x(0)·γ_k + k_i(0)·u_k gives, to first order about I_s,
+    δI_k = (k_i(0)·u_k − (k_x(I_s) − k_x(0))·γ_k)/k_i(I_s), which is scale·u − kff·γ.
+    """
+    cur = np.asarray(currents_a, dtype=float).ravel()
+    if getattr(ctrl, "operating_point_compensation", False) or getattr(ctrl, "force_linearisation", False):
+        return operating_point_compensation(k, cur)
+    return np.ones_like(cur), np.zeros_like(cur)
+
+
+def current_gain_slope(gamma_m, control_a, k: AmbConstants):
+    """∂f/∂I_c of Eq. 2 at (γ, I_c) (N/A)."""
+    ip = k.bias_a + control_a
+    im = k.bias_a - control_a
+    return (k.kf / k.ks) * (2 * k.ks * ip / np.cosh(k.ks * ip * ip) ** 2 / (k.gap_m - gamma_m) ** 2
+                            + 2 * k.ks * im / np.cosh(k.ks * im * im) ** 2 / (k.gap_m + gamma_m) ** 2)
+
+
+def linearised_current(gamma_m: float, target_n: float, k: AmbConstants, limit_a: float) -> float:
+    """The control current I_c in [−limit, limit] with Eq. 2's f(γ, I_c) = target_n (exact force linearisation).
+
+    f is increasing in I_c on [−I0, I0]; safeguarded Newton (bisection when a step leaves the bracket);
+    a target beyond what the limit gives is clipped to the limit. The kernel runs the same algorithm.
+    """
+    lo, hi = -limit_a, limit_a
+    if target_n >= force(gamma_m, hi, k):
+        return hi
+    if target_n <= force(gamma_m, lo, k):
+        return lo
+    x = 0.0
+    for _ in range(60):
+        r = force(gamma_m, x, k) - target_n
+        if r > 0:
+            hi = x
+        else:
+            lo = x
+        d = current_gain_slope(gamma_m, x, k)
+        xn = x - r / d if d > 0 else 0.5 * (lo + hi)
+        if not lo < xn < hi:
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) < 1e-14:
+            return float(xn)
+        x = xn
+    return float(x)

@@ -419,10 +419,9 @@ def rig_model(rig, fe=None) -> RigModel:
 
 
 def _compensation(rig, k, current_a: float) -> tuple[float, float]:
-    """(gain scale, feed-forward A/m) of one axis at `current_a`: (1, 0) unless the rig's controller compensates."""
-    if not rig.controller.operating_point_compensation:
-        return 1.0, 0.0
-    scale, kff = amb_mod.operating_point_compensation(k, [current_a])
+    """(gain scale, feed-forward A/m) of one axis at `current_a`: (1, 0) unless the rig's controller compensates
+    (operating_point_compensation, or force_linearisation, whose small-signal loop is the same)."""
+    scale, kff = amb_mod.loop_compensation(k, rig.controller, [current_a])
     return float(scale[0]), float(kff[0])
 
 
@@ -434,13 +433,15 @@ def linearise_bearings(rig, model: RigModel, speed_hz: float, gravity: bool = Fa
     I_c, so two axes at ±45° carrying equal-magnitude weight currents stay isotropic. With
     rig.controller.operating_point_compensation the controller's gain scale and feed-forward at that
     current are included (sim_rig.amb.operating_point_compensation), so the gravity point's bearing
-    equals the bias point's up to the hold on the feed-forward term.
+    equals the bias point's up to the hold on the feed-forward term; with force_linearisation the
+    same small-signal numbers apply (sim_rig.amb.loop_compensation). Each bearing's kp_scale and
+    kd_scale enter its C_pid.
     """
     k = amb_mod.constants_for(rig.amb)
-    coef = pid_mod.coefficients(rig.controller)
     units = [_axis_unit(a) for a in rig.amb.axis_angles_deg]
     out = []
     for b, cur in zip(rig.amb.bearings, model.weight_currents_a, strict=True):
+        coef = pid_mod.coefficients(rig.controller, b)
         kxs, kis, ics = [], [], []
         Z = np.zeros((2, 2), dtype=complex)
         for u, ic in zip(units, cur, strict=True):
@@ -482,12 +483,14 @@ def steady_rub(rig, speed_hz: float, *, gravity: bool = False, tdb: str = "TDB1"
     resp += [plane_response(Q, p.name, p.position_m, model.plane_dofs[p.name]) for p in rig.sensors.planes]
     here = next(r for r in resp if r.name == tdb)
     coef = pid_mod.coefficients(rig.controller)
-    c_pid = complex(pid_mod.frequency_response(coef, speed_hz))
     hold = complex(pid_mod.zero_order_hold(coef, speed_hz))
     k = amb_mod.constants_for(rig.amb)
-    # Displacement-to-current gain per bearing and axis (the compensation's scale and feed-forward included).
-    cgain = [[sc * c_pid + ff * hold for sc, ff in (_compensation(rig, k, ic) for ic in b.operating_current_a)]
-             for b in brg]
+    # Displacement-to-current gain per bearing and axis (the bearing's gain scales and the
+    # compensation's scale and feed-forward included).
+    cgain = []
+    for b, bc in zip(brg, rig.amb.bearings, strict=True):
+        c_pid = complex(pid_mod.frequency_response(pid_mod.coefficients(rig.controller, bc), speed_hz))
+        cgain.append([sc * c_pid + ff * hold for sc, ff in (_compensation(rig, k, ic) for ic in b.operating_current_a)])
     free_i = _current_amplitude(Q, model.amb_dofs, rig.amb.axis_angles_deg, cgain)
     root_i = ()
     if currents:

@@ -1,7 +1,8 @@
 """Critical speeds of the levitated rotor: full FE with the AMBs linearised (Eq. 2) and the discrete PID's frequency response.
 
 At whirl frequency f the bearing is the complex stiffness k_i·C(e^{iωTs})·ZOH − k_x (pid.bearing_impedance,
-with the controller's operating-point compensation when the rig enables it):
+with the controller's operating-point compensation or force linearisation when the rig enables
+one, and each bearing's kp_scale/kd_scale):
 Re → stiffness, Im/ω → damping, at each axis, linearised at the static operating point (the weight
 current with gravity, or the bias point). A critical speed is a spin speed Ω at which a whirl
 mode's damped natural frequency equals Ω (forward: co-rotating; backward: counter-rotating).
@@ -23,15 +24,13 @@ from sim_rig.statics import axis_unit_vectors, static_equilibrium
 
 def _bearing_kc(rig, fe, freq_hz, currents):
     k = amb_mod.constants_for(rig.amb)
-    c = pid_mod.coefficients(rig.controller)
     U = axis_unit_vectors(rig.amb.axis_angles_deg)
     Kb = np.zeros((fe.ndof, fe.ndof))
     Cb = np.zeros((fe.ndof, fe.ndof))
     w = 2 * math.pi * freq_hz
-    scale, kff = np.ones(len(currents)), np.zeros(len(currents))
-    if rig.controller.operating_point_compensation:
-        scale, kff = amb_mod.operating_point_compensation(k, currents)
+    scale, kff = amb_mod.loop_compensation(k, rig.controller, currents)
     for bi, b in enumerate(rig.amb.bearings):
+        c = pid_mod.coefficients(rig.controller, b)
         n = fe.node_index(b.position_m)
         ix = [fe.dof(n, "x"), fe.dof(n, "y")]
         for a in range(2):

@@ -6,8 +6,12 @@ the caller (sim_rig.simulator.Simulator) so that blocks chain exactly.
 Per control sample k (t_k = t0 + k·Ts):
   1. probe volts from the state at t_k (+ the caller's seeded noise), keyphasor, truth channels;
   2. control: axis displacement from the AMB-plane probes, SMC estimator output added to it,
-     PID law of sim_rig.pid, × the operating-point gain scale − its feed-forward (comp: 1, 0 when
-     off), + PSSC phasor + shock half-sine, clip at ±limit, held (ZOH) to t_{k+1};
+     PID law of sim_rig.pid (Kp, Kd × the bearing's kp_scale, kd_scale: comp[:, 2:4]), × the
+     operating-point gain scale − its feed-forward (comp[:, 0:2]: 1, 0 when off), + PSSC phasor +
+     shock half-sine; with force linearisation (comp[:, 4] = 1) that u is the bias-point-equivalent
+     current and the coil current is solved from Eq. 2 so that f(γ_meas, I) = k_x0·γ_meas + k_i0·u
+     (comp[:, 5:7] = k_x0, k_i0; safeguarded Newton, as sim_rig.amb.linearised_current); clip at
+     ±limit, held (ZOH) to t_{k+1};
   3. n_sub exponential steps (ETD2RK: exact linear part, nonlinear nodal forces — AMB remainder
      beyond the linearised negative stiffness, contact, unbalance — linear in time over the step
      between the start and a predicted end; gravity constant; transient term held).
@@ -104,6 +108,44 @@ def _forces(s, n, P, phidot, phiddot, phi, unb_scale, tanh_pm, ambp, kx, axis_u,
     nod[11] += me * (phidot * phidot * sp - phiddot * cp)
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _amb_force(g, u, kf, ks, gap, i0):
+    ip = i0 + u
+    im = i0 - u
+    return (kf / ks) * (math.tanh(ks * ip * ip) / ((gap - g) * (gap - g)) - math.tanh(ks * im * im) / ((gap + g) * (gap + g)))
+
+
+@njit(cache=True, fastmath=True)
+def _linearised_current(g, target, kf, ks, gap, i0, ilim):
+    """I_c in [−ilim, ilim] with Eq. 2's f(g, I_c) = target (sim_rig.amb.linearised_current, same algorithm)."""
+    lo = -ilim
+    hi = ilim
+    if target >= _amb_force(g, hi, kf, ks, gap, i0):
+        return hi
+    if target <= _amb_force(g, lo, kf, ks, gap, i0):
+        return lo
+    x = 0.0
+    for _ in range(60):
+        r = _amb_force(g, x, kf, ks, gap, i0) - target
+        if r > 0.0:
+            hi = x
+        else:
+            lo = x
+        ip = i0 + x
+        im = i0 - x
+        chp = math.cosh(ks * ip * ip)
+        chm = math.cosh(ks * im * im)
+        d = (kf / ks) * (2.0 * ks * ip / (chp * chp) / ((gap - g) * (gap - g))
+                         + 2.0 * ks * im / (chm * chm) / ((gap + g) * (gap + g)))
+        xn = x - r / d if d > 0.0 else 0.5 * (lo + hi)
+        if not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) < 1e-14:
+            return xn
+        x = xn
+    return x
+
+
 @njit(cache=True, fastmath=True)
 def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, dspeed_hz, P, Kst_r,
               ambp, kx, axis_u, ilim, pidc, comp, ctrl_T, amb_plane, pid_state, smc_state,
@@ -171,6 +213,7 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
             for a in range(2):
                 ax = 2 * b + a
                 yk = ctrl_T[b, a, 0] * mA + ctrl_T[b, a, 1] * mB
+                ymeas = yk
                 if st[SMC_ON] > 0.5:
                     # Eq. 19 by Tustin: H(z) = b0(1 − z⁻²)/(a0 + a1 z⁻¹ + a2 z⁻²), direct form II transposed.
                     K2 = 2.0 / ts
@@ -188,7 +231,7 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                 pid_state[ax, 0] += ki_ts * yk
                 pid_state[ax, 1] = d_pole * pid_state[ax, 1] + d_gain * (yk - pid_state[ax, 2])
                 pid_state[ax, 2] = yk
-                u = -(kp * yk + pid_state[ax, 0] + pid_state[ax, 1])
+                u = -(comp[ax, 2] * kp * yk + pid_state[ax, 0] + comp[ax, 3] * pid_state[ax, 1])
                 # Operating-point compensation (constants from statics; 1 and 0 when off): PID output
                 # scaled by k_i(bias)/k_i(I_static), minus the negative-stiffness feed-forward.
                 u = comp[ax, 0] * u - comp[ax, 1] * yk
@@ -197,6 +240,10 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                     u += ipssc
                     truth[29 + ax, k] = ipssc
                 u += shock_dir[ax] * ishock
+                if comp[ax, 4] > 0.5:
+                    # Exact force linearisation: the coil current that makes Eq. 2 give the bias-point law.
+                    u = _linearised_current(ymeas, comp[ax, 5] * ymeas + comp[ax, 6] * u,
+                                            ambp[0], ambp[1], ambp[2], ambp[3], ilim)
                 if u > ilim:
                     u = ilim
                 elif u < -ilim:

@@ -26,12 +26,15 @@ class PidCoefficients:
     d_gain: float
 
 
-def coefficients(ctrl) -> PidCoefficients:
-    """Coefficients from a rig's `controller` section."""
+def coefficients(ctrl, bearing=None) -> PidCoefficients:
+    """Coefficients from a rig's `controller` section; with `bearing` (an amb.bearings entry) its
+    kp_scale / kd_scale applied (the per-bearing gains)."""
     ts = 1.0 / ctrl.sample_rate_hz
     tf = 1.0 / (2.0 * math.pi * ctrl.derivative_filter_hz)
-    return PidCoefficients(ts_s=ts, kp=ctrl.kp_a_per_m, ki_ts=ctrl.ki_a_per_m_s * ts,
-                           d_pole=tf / (tf + ts), d_gain=ctrl.kd_a_s_per_m / (tf + ts))
+    kps = getattr(bearing, "kp_scale", 1.0) if bearing is not None else 1.0
+    kds = getattr(bearing, "kd_scale", 1.0) if bearing is not None else 1.0
+    return PidCoefficients(ts_s=ts, kp=ctrl.kp_a_per_m * kps, ki_ts=ctrl.ki_a_per_m_s * ts,
+                           d_pole=tf / (tf + ts), d_gain=ctrl.kd_a_s_per_m * kds / (tf + ts))
 
 
 def frequency_response(c: PidCoefficients, freq_hz, include_hold: bool = True):

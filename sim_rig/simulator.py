@@ -117,11 +117,19 @@ class Simulator:
         c = pid_mod.coefficients(rig.controller)
         self._pidc = np.array([c.kp, c.ki_ts, c.d_pole, c.d_gain])
         self._ilim = rig.amb.control_current_limit_a
-        # Operating-point compensation: constant per-axis (gain scale, feed-forward) from the statics.
-        self._comp = np.zeros((4, 2))
+        # Per axis: (gain scale, feed-forward) of the operating-point compensation, the bearing's
+        # (kp_scale, kd_scale), and the force linearisation (on flag, k_x0, k_i0).
+        self._comp = np.zeros((4, 7))
         self._comp[:, 0] = 1.0
         if rig.controller.operating_point_compensation:
             self._comp[:, 0], self._comp[:, 1] = amb_mod.operating_point_compensation(k, self.static.axis_currents_a)
+        for bi, b in enumerate(rig.amb.bearings):
+            self._comp[2 * bi:2 * bi + 2, 2] = b.kp_scale
+            self._comp[2 * bi:2 * bi + 2, 3] = b.kd_scale
+        kx0, ki0 = amb_mod.linearise(k)
+        self._comp[:, 5], self._comp[:, 6] = kx0, ki0
+        if rig.controller.force_linearisation:
+            self._comp[:, 4] = 1.0
         # Probe geometry; the control axes read the probes of the plane at each AMB.
         planes = rig.sensors.planes
         self._probe_u = np.array([[math.sin(math.radians(pr.angle_deg)), math.cos(math.radians(pr.angle_deg))]
@@ -158,8 +166,12 @@ class Simulator:
         self.s = np.concatenate([m.eta_static, np.zeros(n)])
         self.pid_state = np.zeros((4, 3))  # integrator, filtered derivative, previous input per axis
         if rig.controller.preload_integrators:
-            # u = −scale·I holds the weight (the feed-forward is zero at the static point).
-            self.pid_state[:, 0] = -self.static.axis_currents_a / self._comp[:, 0]
+            if rig.controller.force_linearisation:
+                # The integrator carries the static weight force: k_i0·u = f(0, I_s) on each axis.
+                self.pid_state[:, 0] = -amb_mod.force(0.0, self.static.axis_currents_a, k) / ki0
+            else:
+                # u = −scale·I holds the weight (the feed-forward is zero at the static point).
+                self.pid_state[:, 0] = -self.static.axis_currents_a / self._comp[:, 0]
         self.smc_state = np.zeros((4, 2))
         self.pssc_amp = np.zeros(4)
         self.pssc_phase = np.zeros(4)
