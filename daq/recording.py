@@ -376,23 +376,19 @@ class Salvage:
     error: str | None = None      # what stopped the read, if anything
 
 
-def read_tolerant(path: str | Path, on_message: Callable[[McapMessage, Channel, Schema], None] | None = None,
-                  keep_messages: bool = True) -> Salvage:
-    """Read records in file order (chunk by chunk, CRCs checked) until the end or the damage."""
-    out = Salvage()
+def stream_tolerant(path: str | Path, out: Salvage) -> Iterator[McapMessage]:
+    """Yield the message records in file order (chunk by chunk, CRCs checked) until the end or the
+    damage, filling `out` with schemas, channels, metadata and attachments as they come and, at the
+    end, `complete` / `error`. Memory stays bounded by one chunk, however large the file."""
     try:
         with open(path, "rb") as fh:
             for rec in StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30).records:
-                if isinstance(rec, Schema):
+                if isinstance(rec, McapMessage):
+                    yield rec
+                elif isinstance(rec, Schema):
                     out.schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
                     out.channels[rec.id] = rec
-                elif isinstance(rec, McapMessage):
-                    if keep_messages:
-                        out.messages.append(rec)
-                    if on_message is not None:
-                        ch = out.channels[rec.channel_id]
-                        on_message(rec, ch, out.schemas[ch.schema_id])
                 elif isinstance(rec, Metadata):
                     out.metadata.append(rec)
                 elif isinstance(rec, Attachment):
@@ -403,13 +399,28 @@ def read_tolerant(path: str | Path, on_message: Callable[[McapMessage, Channel, 
         out.error = f"{type(e).__name__}: {e}"
     except Exception as e:  # zstd/struct errors on a torn chunk: still only damage, never a crash
         out.error = f"{type(e).__name__}: {e}"
+
+
+def read_tolerant(path: str | Path, on_message: Callable[[McapMessage, Channel, Schema], None] | None = None,
+                  keep_messages: bool = True) -> Salvage:
+    """Read records in file order (chunk by chunk, CRCs checked) until the end or the damage."""
+    out = Salvage()
+    for rec in stream_tolerant(path, out):
+        if keep_messages:
+            out.messages.append(rec)
+        if on_message is not None:
+            ch = out.channels[rec.channel_id]
+            on_message(rec, ch, out.schemas[ch.schema_id])
     return out
 
 
 def recover(src: str | Path, dst: str | Path) -> dict:
-    """Rewrite what is readable of `src` (up to the damage) as a valid, finished MCAP at `dst`."""
-    s = read_tolerant(src)
-    if not s.schemas and not s.messages and not s.metadata:
+    """Rewrite what is readable of `src` (up to the damage) as a valid, finished MCAP at `dst`.
+
+    Two passes so that memory stays bounded: the first collects schemas, channels, metadata and
+    attachments (which a writer may have put after the messages), the second copies the messages."""
+    s = read_tolerant(src, keep_messages=False)
+    if not s.schemas and not s.metadata:
         raise RecorderError(f"{src}: nothing recoverable ({s.error})")
     dst = Path(dst)
     with open(dst, "wb") as fh:
@@ -425,7 +436,11 @@ def recover(src: str | Path, dst: str | Path) -> dict:
                for old, ch in s.channels.items() if ch.schema_id in sid}
         counts: dict[str, int] = {}
         contact = 0
-        for m in s.messages:
+        n_messages, first, last = 0, None, 0
+        for m in stream_tolerant(src, Salvage()):
+            n_messages += 1
+            first = m.log_time if first is None else min(first, m.log_time)
+            last = max(last, m.log_time)
             if m.channel_id not in cid:
                 continue
             w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
@@ -438,13 +453,12 @@ def recover(src: str | Path, dst: str | Path) -> dict:
                     contact += ev.kind in CONTACT_KINDS
                 except Exception:  # a message we cannot parse stays in the file, uncounted
                     pass
-        last = max((m.log_time for m in s.messages), default=0)
-        first = min((m.log_time for m in s.messages), default=0)
-        report = {"source": str(src), "messages": len(s.messages), "complete": s.complete,
+        first = first or 0
+        report = {"source": str(src), "messages": n_messages, "complete": s.complete,
                   "stopped_by": s.error or "", "last_log_time_ns": last}
         w.add_metadata(META_RECOVERED, {k: str(v) for k, v in report.items()})
         w.add_metadata(META_CONTENTS, {
-            "messages": str(len(s.messages)), "contact_events": str(contact), "counts": json.dumps(counts),
+            "messages": str(n_messages), "contact_events": str(contact), "counts": json.dumps(counts),
             "first_log_time_ns": str(first), "last_log_time_ns": str(last), "end_reason": "recovered"})
         w.finish()
     return report
@@ -459,9 +473,9 @@ def embedded_of(path: str | Path) -> tuple[dict[str, str], str | None]:
 
 
 def iter_messages(path: str | Path) -> Iterator[tuple[str, type[Message] | None, McapMessage]]:
-    """(topic, bus message type or None, record) in file order; stops quietly at damage."""
-    s = read_tolerant(path)
-    for m in s.messages:
+    """(topic, bus message type or None, record) in file order, streamed; stops quietly at damage."""
+    s = Salvage()
+    for m in stream_tolerant(path, s):
         ch = s.channels[m.channel_id]
         yield ch.topic, TYPES_BY_SCHEMA.get(s.schemas[ch.schema_id].name), m
 
