@@ -158,6 +158,10 @@ def report(rig, path: Path, out: Path, shock_at_s: float) -> int:
             a = codec.block_array(msg)
             truth_t.append(msg.header.source_time_s + np.arange(msg.n_samples) / msg.sample_rate_hz)
             fn.append(a[list(msg.channel_names).index(f"{tdb}_fn")])
+    if not frames_t or not truth_t:
+        print(f"[demo] the recording holds no {'frames' if not frames_t else 'truth'}: see the service logs in {out}",
+              file=sys.stderr)
+        return 1
     t_f, r = np.concatenate(frames_t), np.concatenate(radius)
     t_t, f = np.concatenate(truth_t), np.concatenate(fn)
     before = (t_f > shock_at_s - 0.5) & (t_f < shock_at_s)

@@ -207,6 +207,8 @@ class DaqCore:
             pos = {n: i for i, n in enumerate(names)}
             probes = np.array([pos.get(n, -1) for n in self.cal.probe_names])
             other = np.array([pos.get(c.name, -1) for c in self.cal.passthrough])
+            if len(self._index_cache) >= 16:  # a peer sending ever new layouts must not grow memory
+                self._index_cache.clear()
             got = self._index_cache[names] = (probes, other)
         return got
 

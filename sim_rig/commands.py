@@ -27,6 +27,7 @@ from bus import ambguard_pb2 as pb
 # than 0.1 s is a step, not a shock.
 SMC_MAX_EPSILON_PER_S = 100.0
 SHOCK_MAX_DURATION_S = 0.1
+SEEN_MEMORY = 4096  # accepted (issuer, command_id) pairs remembered to refuse a repeated packet
 
 
 @dataclass(frozen=True)
@@ -95,7 +96,10 @@ class CommandBook:
     # scheduled shock stays here until it is due, so CancelAll can still withdraw it.
     pending_speed: SpeedSetpoint | None = None
     pending_shocks: list[ShockRequest] = field(default_factory=list)
-    _seen: deque = field(default_factory=lambda: deque(maxlen=4096))
+    # (issuer, command_id) of the last SEEN_MEMORY accepted commands: a set to look up, a deque
+    # for the order in which they are forgotten.
+    _seen: set = field(default_factory=set)
+    _seen_order: deque = field(default_factory=deque)
 
     def submit(self, cmd: pb.ControllerCommand, now_s: float) -> Decision:
         """Validate and apply one command at controller time `now_s`."""
@@ -120,7 +124,11 @@ class CommandBook:
         else:
             d = Decision(False, "rejected: command has no body (pssc, smc, speed, shock or cancel_all)")
         if d.accepted:
-            self._seen.append((cmd.issuer, cmd.command_id))
+            key = (cmd.issuer, cmd.command_id)
+            self._seen.add(key)
+            self._seen_order.append(key)
+            if len(self._seen_order) > SEEN_MEMORY:
+                self._seen.discard(self._seen_order.popleft())
         return d
 
     def expire(self, now_s: float) -> list[str]:

@@ -14,6 +14,7 @@ import argparse
 import logging
 import math
 import queue
+import threading
 import time
 
 import numpy as np
@@ -23,12 +24,14 @@ from bus import ambguard_pb2 as pb
 from bus import codec, keys
 from bus.service import Service
 from bus.session import add_zenoh_args, session_from_args
+from bus.subscriber import RateLimitedLogger
 from sim_rig.commands import CommandBook, Limits
 
 log = logging.getLogger("sim_rig.node")
 
 SERVICE = "sim_rig"
 MAX_CATCH_UP_S = 0.05  # wall seconds behind schedule that the pacer still catches up
+MAX_PENDING_COMMANDS = 64  # commands waiting for the next block boundary (10 ms); more is a flood
 
 
 def warm_up(sim) -> None:
@@ -51,26 +54,44 @@ class ControllerPort:
     def __init__(self, svc: Service, book: CommandBook):
         self.svc = svc
         self.book = book
-        self._queue: queue.SimpleQueue[pb.ControllerCommand] = queue.SimpleQueue()
+        self._queue: queue.Queue[pb.ControllerCommand] = queue.Queue(maxsize=MAX_PENDING_COMMANDS)
         self._ack = svc.publisher(keys.ack_controller(svc.rig_id), pb.CommandAck)
         self._events = svc.publisher(keys.events(svc.rig_id), pb.Event)
         self._seq = 0
         self._event_seq = 0
-        svc.subscribe(keys.cmd_controller(svc.rig_id), pb.ControllerCommand, self._queue.put)
+        self._lock = threading.Lock()  # acks come from the loop and, when the queue is full, the bus worker
+        self._now_s = 0.0  # controller time of the last poll (for acks sent from the bus worker)
+        self._rlog = RateLimitedLogger(log)
+        svc.subscribe(keys.cmd_controller(svc.rig_id), pb.ControllerCommand, self._enqueue)
+
+    def _enqueue(self, cmd: pb.ControllerCommand) -> None:
+        """Bus worker: queue for the next block boundary; a flood beyond the bound is refused, not kept."""
+        try:
+            self._queue.put_nowait(cmd)
+        except queue.Full:
+            reason = f"rejected: controller busy ({MAX_PENDING_COMMANDS} commands pending)"
+            self._send_ack(cmd, False, reason, self._now_s, 0.0)
+            self.svc.count("commands_rejected")
+            self._rlog.warning("queue-full", "command %s from %s: %s", cmd.command_id, cmd.issuer, reason)
+
+    def _send_ack(self, cmd, accepted: bool, reason: str, now_s: float, expires_at_s: float) -> None:
+        with self._lock:
+            self._seq += 1
+            seq = self._seq
+        self._ack.put(pb.CommandAck(header=codec.make_header(self.svc.rig_id, seq, now_s, self.svc.name),
+                                    command_id=cmd.command_id, issuer=cmd.issuer, accepted=accepted,
+                                    reason=reason, controller_time_s=now_s, expires_at_s=expires_at_s))
 
     def poll(self, now_s: float) -> list[str]:
         """Judge every queued command at controller time `now_s`, ack each; then lapse TTLs."""
+        self._now_s = now_s
         while True:
             try:
                 cmd = self._queue.get_nowait()
             except queue.Empty:
                 break
             d = self.book.submit(cmd, now_s)
-            self._seq += 1
-            ack = pb.CommandAck(header=codec.make_header(self.svc.rig_id, self._seq, now_s, self.svc.name),
-                                command_id=cmd.command_id, issuer=cmd.issuer, accepted=d.accepted,
-                                reason=d.reason, controller_time_s=now_s, expires_at_s=d.expires_at_s)
-            self._ack.put(ack)
+            self._send_ack(cmd, d.accepted, d.reason, now_s, d.expires_at_s)
             self.svc.count("commands_accepted" if d.accepted else "commands_rejected")
             if not d.accepted:
                 log.warning("command %s from %s: %s", cmd.command_id, cmd.issuer, d.reason)

@@ -89,3 +89,16 @@ def test_unknown_axis_and_empty_body_rejected():
         enabled=True, axes=[pb.PsscAxis(axis="AMB9_Z", amplitude_a=1.0)]))
     assert "unknown axis" in book.submit(cmd, 0.0).reason
     assert "no body" in book.submit(pb.ControllerCommand(command_id="b", issuer="r", ttl_s=0.5), 0.0).reason
+
+
+def test_duplicate_memory_is_bounded():
+    from sim_rig.commands import SEEN_MEMORY
+
+    book = CommandBook(LIMITS, simulated=True)
+    assert book.submit(_pssc("first"), 0.0).accepted
+    for i in range(SEEN_MEMORY - 1):
+        book.submit(_pssc(f"c{i}"), 0.0)
+    assert "duplicate" in book.submit(_pssc("first"), 0.0).reason  # still remembered
+    book.submit(_pssc("one-more"), 0.0)
+    assert book.submit(_pssc("first"), 0.0).accepted  # forgotten: memory does not grow without bound
+    assert len(book._seen) == len(book._seen_order) == SEEN_MEMORY

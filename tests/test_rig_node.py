@@ -232,3 +232,26 @@ def test_a_scheduled_shock_is_armed_in_its_block_and_cancel_all_withdraws_it_bef
     for _ in range(3):
         advance_block(sim2, book2, port2, 100)
     assert sim2.armed == [] and book2.pending_shocks == []
+
+
+def test_a_command_flood_is_refused_beyond_the_queue_bound_and_every_command_answered(sessions):
+    from sim_rig.node import MAX_PENDING_COMMANDS
+
+    a, b = sessions
+    ack_sub, ack_q = _collect(b, keys.ack_controller(RIG.rig_id), pb.CommandAck)
+    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id), pb.ControllerCommand)
+    svc = Service(a, RIG.rig_id, "sim_rig")
+    with svc:
+        port = ControllerPort(svc, CommandBook(Limits.from_rig(RIG), simulated=True))
+        time.sleep(0.5)
+        n = MAX_PENDING_COMMANDS + 40
+        for i in range(n):  # nobody polls: the controller loop is stalled
+            cmd_pub.put(_cmd(f"f{i}", 0.5, _pssc(0.1)))
+        busy = _drain(ack_q, lambda o: len(o) >= n - MAX_PENDING_COMMANDS)
+        port.poll(1.0)  # the loop comes back and judges what it queued
+        judged = _drain(ack_q, lambda o: len(o) >= MAX_PENDING_COMMANDS)
+    assert len(busy) == n - MAX_PENDING_COMMANDS and all("busy" in m.reason and not m.accepted for m in busy)
+    assert len(judged) == MAX_PENDING_COMMANDS and all(m.accepted for m in judged)
+    assert {m.command_id for m in busy + judged} == {f"f{i}" for i in range(n)}  # every command answered
+    ack_sub.close()
+    cmd_pub.close()
