@@ -124,27 +124,35 @@ def current_gain_slope(gamma_m, control_a, k: AmbConstants):
                             + 2 * k.ks * im / np.cosh(k.ks * im * im) ** 2 / (k.gap_m + gamma_m) ** 2)
 
 
-def linearised_current(gamma_m: float, target_n: float, k: AmbConstants, limit_a: float) -> float:
+FORCE_TOL_REL = 1e-10  # Newton stops when Eq. 2 meets the target force to this (relative, N)
+
+
+def linearised_current(gamma_m: float, target_n: float, k: AmbConstants, limit_a: float, start_a: float = 0.0) -> float:
     """The control current I_c in [−limit, limit] with Eq. 2's f(γ, I_c) = target_n (exact force linearisation).
 
-    f is increasing in I_c on [−I0, I0]; safeguarded Newton (bisection when a step leaves the bracket);
-    a target beyond what the limit gives is clipped to the limit. The kernel runs the same algorithm.
+    f is increasing in I_c on [−I0, I0]; safeguarded Newton from `start_a` (the kernel starts from the
+    previous sample's current), bisection when a step leaves the bracket, done when the force is met
+    to FORCE_TOL_REL; a target beyond what the limit gives is clipped to the limit. The kernel runs
+    the same algorithm.
     """
     lo, hi = -limit_a, limit_a
     if target_n >= force(gamma_m, hi, k):
         return hi
     if target_n <= force(gamma_m, lo, k):
         return lo
-    x = 0.0
+    x = min(max(start_a, lo), hi)
+    tol = FORCE_TOL_REL * (1.0 + abs(target_n))
     for _ in range(60):
         r = force(gamma_m, x, k) - target_n
+        if abs(r) <= tol:
+            return float(x)
         if r > 0:
             hi = x
         else:
             lo = x
         d = current_gain_slope(gamma_m, x, k)
         xn = x - r / d if d > 0 else 0.5 * (lo + hi)
-        if not lo < xn < hi:
+        if not lo <= xn <= hi:
             xn = 0.5 * (lo + hi)
         if abs(xn - x) < 1e-14:
             return float(xn)

@@ -116,7 +116,7 @@ def _amb_force(g, u, kf, ks, gap, i0):
 
 
 @njit(cache=True, fastmath=True)
-def _linearised_current(g, target, kf, ks, gap, i0, ilim):
+def _linearised_current(g, target, kf, ks, gap, i0, ilim, start):
     """I_c in [−ilim, ilim] with Eq. 2's f(g, I_c) = target (sim_rig.amb.linearised_current, same algorithm)."""
     lo = -ilim
     hi = ilim
@@ -124,9 +124,12 @@ def _linearised_current(g, target, kf, ks, gap, i0, ilim):
         return hi
     if target <= _amb_force(g, lo, kf, ks, gap, i0):
         return lo
-    x = 0.0
+    x = min(max(start, lo), hi)
+    tol = 1e-10 * (1.0 + abs(target))  # sim_rig.amb.FORCE_TOL_REL
     for _ in range(60):
         r = _amb_force(g, x, kf, ks, gap, i0) - target
+        if abs(r) <= tol:
+            return x
         if r > 0.0:
             hi = x
         else:
@@ -138,7 +141,7 @@ def _linearised_current(g, target, kf, ks, gap, i0, ilim):
         d = (kf / ks) * (2.0 * ks * ip / (chp * chp) / ((gap - g) * (gap - g))
                          + 2.0 * ks * im / (chm * chm) / ((gap + g) * (gap + g)))
         xn = x - r / d if d > 0.0 else 0.5 * (lo + hi)
-        if not (lo < xn < hi):
+        if not (lo <= xn <= hi):
             xn = 0.5 * (lo + hi)
         if abs(xn - x) < 1e-14:
             return xn
@@ -243,7 +246,7 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                 if comp[ax, 4] > 0.5:
                     # Exact force linearisation: the coil current that makes Eq. 2 give the bias-point law.
                     u = _linearised_current(ymeas, comp[ax, 5] * ymeas + comp[ax, 6] * u,
-                                            ambp[0], ambp[1], ambp[2], ambp[3], ilim)
+                                            ambp[0], ambp[1], ambp[2], ambp[3], ilim, cur[ax])
                 if u > ilim:
                     u = ilim
                 elif u < -ilim:
