@@ -59,8 +59,11 @@ def _progress(label):
 def _sweep(args, rig) -> dict:
     from sim_rig.scenarios import sweep_run
 
-    if args.ramp <= 0:
-        raise SystemExit("ambguard sim sweep: --ramp must be > 0")
+    if not args.ramp > 0:
+        raise SystemExit(f"ambguard sim sweep: --ramp must be > 0 Hz/s, got {args.ramp}")
+    if not 0 <= args.start_hz < args.top_hz <= rig.speed.max_hz:
+        raise SystemExit(f"ambguard sim sweep: need 0 <= --start-hz < --top-hz <= {rig.speed.max_hz} Hz "
+                         f"(the rig's speed.max_hz), got {args.start_hz} and {args.top_hz}")
     r = sweep_run(rig, args.ramp, args.start_hz, args.top_hz, seed=args.seed, progress=_progress("sweep"))
     out = r.summary()
     if args.out:
@@ -93,6 +96,14 @@ def _sweep(args, rig) -> dict:
 
 def _shock(args, rig) -> dict:
     from sim_rig.scenarios import shock_run
+
+    if not 0 < args.speed <= rig.speed.max_hz:
+        raise SystemExit(f"ambguard sim shock: --speed must be in (0, {rig.speed.max_hz}] Hz (the rig's "
+                         f"speed.max_hz), got {args.speed}")
+    if not args.duration_s >= 1.0:
+        raise SystemExit(f"ambguard sim shock: --duration-s must be >= 1 s (the last second is judged), got {args.duration_s}")
+    if not args.settle_s >= 0:
+        raise SystemExit(f"ambguard sim shock: --settle-s must be >= 0, got {args.settle_s}")
 
     r = shock_run(rig, args.speed, args.shock_phase_deg, args.duration_s, args.settle_s, seed=args.seed,
                   progress=_progress("shock"))

@@ -164,7 +164,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_rig_arg(parser)
     add_zenoh_args(parser)
     parser.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
-    parser.add_argument("--pace", default="1", help="simulated seconds per wall second: 1, N, or max (default 1)")
+    parser.add_argument("--pace", type=parse_pace, default="1",
+                        help="simulated seconds per wall second: 1, N, or max (default 1)")
     parser.add_argument("--speed-hz", type=float, default=28.0, help="initial rotor speed (default 28 Hz)")
     parser.add_argument("--duration-s", type=float, default=None, help="stop after this much simulated time")
     parser.add_argument("--block-samples", type=int, default=codec.DEFAULT_BLOCK_SAMPLES,
@@ -189,9 +190,14 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     rig = load_rig(args.rig)
-    pace = parse_pace(args.pace)
+    pace = args.pace
     if args.block_samples < 1:
-        raise SystemExit("--block-samples must be >= 1")
+        raise SystemExit(f"ambguard rig: --block-samples must be >= 1, got {args.block_samples}")
+    if not 0 <= args.speed_hz <= rig.speed.max_hz:
+        raise SystemExit(f"ambguard rig: --speed-hz must be in [0, {rig.speed.max_hz}] Hz (the rig's speed.max_hz), "
+                         f"got {args.speed_hz}")
+    if args.duration_s is not None and not args.duration_s > 0:
+        raise SystemExit(f"ambguard rig: --duration-s must be > 0, got {args.duration_s}")
     sim = Simulator(rig, seed=args.seed, gravity=not args.no_gravity, speed_hz=args.speed_hz)
     book = CommandBook(Limits.from_rig(rig), simulated=True)
     warm_up(sim)

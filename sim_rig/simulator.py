@@ -90,6 +90,8 @@ class Simulator:
                  unbalance_residual: bool = False,
                  unbalance_ramp_s: float = 1.0, keyphasor_width_deg: float = 10.0,
                  shock_direction=(-1.0, -1.0, -1.0, -1.0), model=None):
+        if not 0 <= speed_hz <= rig.speed.max_hz:
+            raise ValueError(f"speed {speed_hz} Hz outside [0, {rig.speed.max_hz}] Hz (rig speed.max_hz)")
         self.rig = rig
         self.rng = np.random.default_rng(seed)
         self.noise = noise

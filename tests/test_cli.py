@@ -51,3 +51,16 @@ def test_demo_runs_end_to_end_and_ends_in_persistent_rub(tmp_path):
     assert "PERSISTENT RUB" in out.stdout
     assert (tmp_path / "demo.png").stat().st_size > 10_000
     assert list(tmp_path.glob("recordings/**/*.mcap"))
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (("sim", "shock", "--speed", "300"), "speed.max_hz"),  # rig YAML: 100 Hz motor limit (paper §2.2)
+    (("sim", "shock", "--speed", "28", "--duration-s", "0.5"), "last second"),
+    (("sim", "sweep", "--ramp", "0"), "--ramp"),
+    (("sim", "sweep", "--top-hz", "200"), "speed.max_hz"),
+    (("rig", "--speed-hz", "300"), "speed.max_hz"),
+    (("rig", "--pace", "fast"), "--pace"),
+])
+def test_out_of_range_arguments_fail_with_a_message_naming_them(args, words):
+    out = _ambguard(*args)
+    assert out.returncode != 0 and words in out.stderr and "Traceback" not in out.stderr, out.stderr
