@@ -9,6 +9,7 @@ import logging
 import sys
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 
@@ -116,7 +117,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--source", choices=("bus", "udp", "replay"), default="bus",
                         help="bus: the rig's raw stream; udp: frames from a real controller; "
                              "replay: an MCAP recording (default: bus)")
-    parser.add_argument("--udp-bind", default="127.0.0.1:47100", metavar="HOST:PORT",
+    parser.add_argument("--udp-bind", type=parse_bind, default="127.0.0.1:47100", metavar="HOST:PORT",
                         help="where UDP frames arrive (default 127.0.0.1:47100)")
     parser.add_argument("--reorder-depth", type=int, default=8, help="UDP reorder window, frames")
     parser.add_argument("--reorder-wait-s", type=float, default=0.05,
@@ -134,6 +135,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _replay_rig(args) -> tuple[Rig, str]:
+    if not Path(args.replay).is_file():
+        raise SystemExit(f"ambguard daq: {args.replay}: no such recording")
     info, rig_yaml = recording.embedded_of(args.replay)
     if args.rig is not None:
         rig = load_rig(args.rig)
@@ -181,11 +184,23 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_bind(text: str) -> tuple[str, int]:
+    """'HOST:PORT' (or ':PORT', loopback) for --udp-bind."""
+    host, _, port = text.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}") from None
+    if not 0 < p < 65536:
+        raise argparse.ArgumentTypeError(f"port {p} outside 1..65535 in {text!r}")
+    return host or "127.0.0.1", p
+
+
 def _make_source(args, session: zenoh.Session, rig_id: str) -> Source:
     if args.source == "bus":
         return BusSource(session, rig_id)
     if args.source == "udp":
-        host, _, port = args.udp_bind.rpartition(":")
-        return UdpSource(rig_id, host or "127.0.0.1", int(port),
+        host, port = args.udp_bind
+        return UdpSource(rig_id, host, port,
                          window=ReorderWindow(depth=args.reorder_depth, max_wait_s=args.reorder_wait_s))
     return ReplaySource(args.replay, rig_id, args.speed)

@@ -64,3 +64,15 @@ def test_demo_runs_end_to_end_and_ends_in_persistent_rub(tmp_path):
 def test_out_of_range_arguments_fail_with_a_message_naming_them(args, words):
     out = _ambguard(*args)
     assert out.returncode != 0 and words in out.stderr and "Traceback" not in out.stderr, out.stderr
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (("daq", "--source", "udp", "--udp-bind", "nonsense"), "HOST:PORT"),
+    (("daq", "--source", "udp", "--udp-bind", "127.0.0.1:70000"), "outside 1..65535"),
+    (("daq", "--source", "replay", "--replay", "/nonexistent.mcap"), "no such recording"),
+    (("daq", "--source", "replay"), "--replay FILE"),
+    (("info", "/nonexistent.mcap"), "no such file"),
+])
+def test_daq_and_info_bad_arguments_fail_with_a_message(args, words):
+    out = _ambguard(*args)
+    assert out.returncode != 0 and words in out.stderr and "Traceback" not in out.stderr, out.stderr
