@@ -8,6 +8,7 @@ import argparse
 import importlib
 import json
 import pkgutil
+import subprocess
 import sys
 import time
 import traceback
@@ -24,7 +25,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-k", metavar="NAME", action="append", default=[],
                    help="run only modules whose name contains NAME (repeatable)")
     p.add_argument("--list", action="store_true", help="list the benchmark modules and exit")
+    p.add_argument("--one", metavar="MODULE", help=argparse.SUPPRESS)  # run one module in this process
     args = p.parse_args(argv)
+    if args.one:
+        return run_modules([args.one])
     names = [n for n in discover() if not args.k or any(k in n for k in args.k)]
     if args.list:
         print("\n".join(names))
@@ -32,6 +36,15 @@ def main(argv: list[str] | None = None) -> int:
     if not names:
         print(f"no benchmark matches {args.k}", file=sys.stderr)
         return 2
+    # Each module in its own process, so one module's leftovers (Zenoh runtime threads, caches,
+    # memory) do not slow the next; baselines and ratios stay within a module's own process.
+    failed = 0
+    for name in names:
+        failed += subprocess.run([sys.executable, "-m", "bench", "--one", name]).returncode != 0
+    return 1 if failed else 0
+
+
+def run_modules(names: list[str]) -> int:
     failed = 0
     for name in names:
         t0 = time.perf_counter()
