@@ -122,3 +122,37 @@ def test_an_unwritable_output_folder_is_a_loud_error(tmp_path):
                        cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 3
     assert "cannot create run folder" in r.stderr and str(blocker) in r.stderr
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 256 KiB tmpfs: a disk that really fills up (needs root and mount; skipped where unavailable)."""
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_full_disk_stops_the_recorder_loudly(tiny_disk):
+    rig_id = "full-disk"
+    port = session.free_port()
+    s = zenoh.open(session.loopback_config(port))
+    proc = spawn_recorder(tiny_disk, port, "--flush-s", "0.2", rig_id=rig_id)
+    try:
+        rig = synthetic.SyntheticRig(s, rig_id, CAL)
+        wait_matching(rig.raw_pub)
+        # Noisy blocks compress poorly: 600 raw + truth blocks are several MB, far beyond 256 KiB.
+        for _ in range(6):
+            if proc.poll() is not None:
+                break
+            rig.publish(100, rate_hz=500.0)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        s.close()
+    assert proc.returncode == 3, out  # the recorder's write-failure exit status (README)
+    assert "No space left on device" in out, out  # the OS error is named, not swallowed
