@@ -113,10 +113,6 @@ class SensorChecks:
         self._last = np.full(n, np.nan)
         self._run = np.zeros(n, dtype=np.int64)  # trailing unchanged transitions per probe
 
-    def reset(self) -> None:
-        self._last[:] = np.nan
-        self._run[:] = 0
-
     def probes(self, volts: np.ndarray, present: np.ndarray) -> np.ndarray:
         """Fault masks (uint32, one per probe) of a (probes, N) block; `present[i]` False means the
         channel was missing from the block (all of it a dropout)."""

@@ -34,3 +34,19 @@ class Inbox:
     def snapshot(self) -> list:
         with self.lock:
             return list(self.items)
+
+
+def reference_pid_currents(y, c, integrator0: float, limit_a: float, scale: float = 1.0, kff: float = 0.0):
+    """The AMB controller's currents recomputed sample by sample from measured axis displacements y (m),
+    straight from sim_rig.pid's difference equations (the reference the compiled loop is held to):
+    u = scale·(−(kp·y + I + D)) − kff·y, clipped to ±limit_a; I starts at `integrator0`."""
+    import numpy as np
+
+    integ, d, yp = integrator0, 0.0, 0.0
+    u = np.empty_like(y)
+    for k in range(len(y)):
+        integ += c.ki_ts * y[k]
+        d = c.d_pole * d + c.d_gain * (y[k] - yp)
+        yp = y[k]
+        u[k] = np.clip(scale * -(c.kp * y[k] + integ + d) - kff * y[k], -limit_a, limit_a)
+    return u

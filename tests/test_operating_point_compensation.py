@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from helpers import reference_pid_currents
 
 from ambguard.config import ConfigError, load_rig, packaged_rig_text
 from sim_rig import amb, analytic, pid
@@ -91,15 +92,9 @@ def test_compiled_loop_applies_the_scale_and_feed_forward_sample_by_sample():
     for axis, probe in ((8, 2), (9, 3), (10, 4), (11, 5)):  # AMB1_A←S3, AMB1_B←S4, AMB2_A←S5, AMB2_B←S6
         a = axis - 8
         y = (b.raw[probe] - se.offset_v) / se.sensitivity_v_per_m
-        integ = -sim.static.axis_currents_a[a] / scale[a]  # preload: u = weight current at rest
-        d = 0.0
-        yp = 0.0
-        u = np.empty_like(y)
-        for kk in range(len(y)):
-            integ += c.ki_ts * y[kk]
-            d = c.d_pole * d + c.d_gain * (y[kk] - yp)
-            yp = y[kk]
-            u[kk] = np.clip(scale[a] * -(c.kp * y[kk] + integ + d) - kff[a] * y[kk], -4.3, 4.3)
+        # preload: u = weight current at rest
+        u = reference_pid_currents(y, c, -sim.static.axis_currents_a[a] / scale[a], rig.amb.control_current_limit_a,
+                                   scale[a], kff[a])
         assert np.allclose(u, b.raw[axis], atol=1e-9)
         assert np.mean(b.raw[axis]) == pytest.approx(sim.static.axis_currents_a[a], abs=0.02)
 

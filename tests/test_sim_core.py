@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import reference_pid_currents
 
 from ambguard.config import load_rig
 from sim_rig import amb, pid
@@ -56,15 +57,7 @@ def test_compiled_loop_implements_the_pid_law_of_pid_py(rig):
     se = rig.sensors
     for axis, probe in ((8, 2), (9, 3), (10, 4), (11, 5)):  # AMB1_A←S3, AMB1_B←S4, AMB2_A←S5, AMB2_B←S6
         y = (b.raw[probe] - se.offset_v) / se.sensitivity_v_per_m
-        I = -sim.static.axis_currents_a[axis - 8]
-        D = 0.0
-        yp = 0.0
-        u = np.empty_like(y)
-        for kk in range(len(y)):
-            I += c.ki_ts * y[kk]
-            D = c.d_pole * D + c.d_gain * (y[kk] - yp)
-            yp = y[kk]
-            u[kk] = np.clip(-(c.kp * y[kk] + I + D), -4.3, 4.3)
+        u = reference_pid_currents(y, c, -sim.static.axis_currents_a[axis - 8], rig.amb.control_current_limit_a)
         assert np.allclose(u, b.raw[axis], atol=1e-9)
 
 
