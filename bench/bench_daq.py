@@ -5,6 +5,7 @@ against the bare bus hop measured in the same run."""
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 import threading
 import time
@@ -104,6 +105,40 @@ def _percentiles(lat_s: list[float]) -> dict:
             "n": int(a.size)}
 
 
+class _Stamps:
+    """Send stamps by sequence number, and handlers that record each arrival's delay (thread-safe:
+    handlers run in subscriber worker threads)."""
+
+    def __init__(self, clock_ns):
+        self.clock_ns = clock_ns
+        self.sent: dict[int, int] = {}
+        self.lock = threading.Lock()
+
+    def put(self, seq: int, t_ns: int | None = None) -> None:
+        with self.lock:
+            self.sent[seq] = self.clock_ns() if t_ns is None else t_ns
+
+    def arrivals(self, delays_s: list):
+        def on_msg(msg):
+            now = self.clock_ns()
+            with self.lock:
+                t = self.sent.get(msg.header.sequence)
+            if t is not None:
+                delays_s.append((now - t) / 1e9)
+        return on_msg
+
+
+@contextlib.contextmanager
+def _daq_on(session_b, rig_id: str, cal: Calibration):
+    """A daq node on the rig's bus stream, running in its own thread on `session_b`."""
+    svc = Service(session_b, rig_id, "daq")
+    src = BusSource(session_b, rig_id)
+    node = DaqNode(svc, cal, src)
+    with svc:
+        threading.Thread(target=src.run, args=(node.on_raw, svc.stop_event), daemon=True).start()
+        yield node
+
+
 def bench_latency(n_blocks: int = 300) -> list[dict]:
     """Publisher (session A) -> daq node (session B) -> frames back on A, at 100 blocks/s; the
     baseline is the bare A -> B raw hop of the same blocks, measured by a subscriber on B."""
@@ -111,32 +146,11 @@ def bench_latency(n_blocks: int = 300) -> list[dict]:
     cal = Calibration.from_rig(load_rig())
     a, b = session.loopback_sessions(2)
     hop, e2e = [], []
-    sent_ns: dict[int, int] = {}
-    lock = threading.Lock()
-
-    def on_frame(msg):
-        now = time.perf_counter_ns()
-        with lock:
-            t = sent_ns.get(msg.header.sequence)
-        if t is not None:
-            e2e.append((now - t) / 1e9)
-
-    def on_raw_b(msg):
-        now = time.perf_counter_ns()
-        with lock:
-            t = sent_ns.get(msg.header.sequence)
-        if t is not None:
-            hop.append((now - t) / 1e9)
-
+    stamps = _Stamps(time.perf_counter_ns)
     try:
-        svc = Service(b, rig_id, "daq")
-        src = BusSource(b, rig_id)
-        node = DaqNode(svc, cal, src)
-        with svc:
-            worker = threading.Thread(target=src.run, args=(node.on_raw, svc.stop_event), daemon=True)
-            worker.start()
-            fsub = Subscriber(a, keys.frames(rig_id), pb.FrameBlock, on_frame, rig_id=rig_id)
-            hsub = Subscriber(b, keys.raw(rig_id), pb.RawBlock, on_raw_b, rig_id=rig_id)
+        with _daq_on(b, rig_id, cal):
+            fsub = Subscriber(a, keys.frames(rig_id), pb.FrameBlock, stamps.arrivals(e2e), rig_id=rig_id)
+            hsub = Subscriber(b, keys.raw(rig_id), pb.RawBlock, stamps.arrivals(hop), rig_id=rig_id)
             pub = Publisher(a, keys.raw(rig_id), pb.RawBlock)
             deadline = time.monotonic() + 10
             while not pub.matching and time.monotonic() < deadline:
@@ -146,8 +160,7 @@ def bench_latency(n_blocks: int = 300) -> list[dict]:
             payloads = [codec.encode(m) for m in msgs]
             t0 = time.monotonic()
             for s, payload in enumerate(payloads):
-                with lock:
-                    sent_ns[s] = time.perf_counter_ns()
+                stamps.put(s)
                 pub.put_bytes(payload)
                 delay = t0 + (s + 1) / REALTIME_BLOCKS_PER_S - time.monotonic()
                 if delay > 0:
@@ -180,28 +193,13 @@ def bench_rig_latency(duration_s: float = 3.0) -> list[dict]:
     rig = load_rig()
     cal = Calibration.from_rig(rig)
     a, b = session.loopback_sessions(2)
-    raw_wall: dict[int, int] = {}
-    lat, lock = [], threading.Lock()
-
-    def on_raw(msg):
-        with lock:
-            raw_wall[msg.header.sequence] = msg.header.wall_time_ns
-
-    def on_frame(msg):
-        now = time.time_ns()
-        with lock:
-            t = raw_wall.get(msg.header.sequence)
-        if t is not None:
-            lat.append((now - t) / 1e9)
-
+    lat: list[float] = []
+    stamps = _Stamps(time.time_ns)  # the rig stamps its blocks in UTC wall time
     try:
-        dsvc = Service(b, rig.rig_id, "daq")
-        src = BusSource(b, rig.rig_id)
-        node = DaqNode(dsvc, cal, src)
-        with dsvc:
-            threading.Thread(target=src.run, args=(node.on_raw, dsvc.stop_event), daemon=True).start()
-            rsub = Subscriber(a, keys.raw(rig.rig_id), pb.RawBlock, on_raw, rig_id=rig.rig_id)
-            fsub = Subscriber(a, keys.frames(rig.rig_id), pb.FrameBlock, on_frame, rig_id=rig.rig_id)
+        with _daq_on(b, rig.rig_id, cal):
+            rsub = Subscriber(a, keys.raw(rig.rig_id), pb.RawBlock,
+                              lambda m: stamps.put(m.header.sequence, m.header.wall_time_ns), rig_id=rig.rig_id)
+            fsub = Subscriber(a, keys.frames(rig.rig_id), pb.FrameBlock, stamps.arrivals(lat), rig_id=rig.rig_id)
             time.sleep(0.5)
             sim = Simulator(rig, seed=0, speed_hz=28.0)
             warm_up(sim)
