@@ -51,6 +51,7 @@ def _solve_ivp_rtf(sim, window_s=0.01) -> float:
     ph0 = float(sim.st[kn.UNB_PHASE])
     nod = np.zeros(12)
     rec = np.zeros((3, 5))
+    amb_f = np.zeros((2, 2))
     tanh_pm = np.zeros((4, 2))  # the kernel's coil saturation terms of the held currents
     ks, bias = sim._ambp[1], sim._ambp[3]
     w = 2 * math.pi * spd
@@ -58,7 +59,7 @@ def _solve_ivp_rtf(sim, window_s=0.01) -> float:
 
     def rhs(t, y):
         kn._forces(y, n, m.P, w, 0.0, phi + w * t + ph0, me, tanh_pm, sim._ambp, m.kx_axis, sim._axis_u,
-                   sim._tdb_c, sim._tdb_p, sim.fe.shaft_radius_m, nod, rec)
+                   sim._tdb_c, sim._tdb_p, sim.fe.shaft_radius_m, nod, rec, amb_f)
         out = A @ y
         out[n:] += m.fg_r + P12.T @ nod
         return out

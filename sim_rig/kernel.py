@@ -39,8 +39,10 @@ N_TRUTH = 37  # 29 physics channels + the PSSC and SMC terms each axis added (tr
 
 
 @njit(cache=True, fastmath=True, inline="always")
-def _forces(s, n, P, phidot, phiddot, phi, unb_scale, tanh_pm, ambp, kx, axis_u, tdb_c, tdb_p, shaft_r, nod, rec):
-    """Nodal forces (12, P-row order) at modal state s, beyond gravity and the linear AMB part; contact truth in rec."""
+def _forces(s, n, P, phidot, phiddot, phi, unb_scale, tanh_pm, ambp, kx, axis_u, tdb_c, tdb_p, shaft_r, nod, rec,
+            amb_f):
+    """Nodal forces (12, P-row order) at modal state s, beyond gravity and the linear AMB part; contact truth in
+    rec, the full Eq. 2 force of each bearing (x, y) in amb_f."""
     for r in range(12):
         nod[r] = 0.0
     # AMBs: Eq. 2 along each axis minus the linear negative stiffness already in A.
@@ -51,14 +53,18 @@ def _forces(s, n, P, phidot, phiddot, phi, unb_scale, tanh_pm, ambp, kx, axis_u,
         for j in range(n):
             x += P[2 * b, j] * s[j]
             y += P[2 * b + 1, j] * s[j]
+        amb_f[b, 0] = 0.0
+        amb_f[b, 1] = 0.0
         for a in range(2):
             ax = 2 * b + a
             ux = axis_u[ax, 0]
             uy = axis_u[ax, 1]
             g = ux * x + uy * y
             # Eq. 2 with the coil saturation terms of the held current (constant over the step).
-            f = (kf / ks) * (tanh_pm[ax, 0] / ((gap - g) * (gap - g)) - tanh_pm[ax, 1] / ((gap + g) * (gap + g))) \
-                - kx[ax] * g
+            f = (kf / ks) * (tanh_pm[ax, 0] / ((gap - g) * (gap - g)) - tanh_pm[ax, 1] / ((gap + g) * (gap + g)))
+            amb_f[b, 0] += f * ux
+            amb_f[b, 1] += f * uy
+            f -= kx[ax] * g  # the linear negative stiffness is in the exact linear part
             nod[2 * b] += f * ux
             nod[2 * b + 1] += f * uy
     # TDBs.
@@ -161,6 +167,7 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
     cur = np.zeros(4)
     tanh_pm = np.zeros((4, 2))
     rec = np.zeros((3, 5))
+    amb_f = np.zeros((2, 2))
     nod0 = np.zeros(12)
     nod1 = np.zeros(12)
     dn = np.zeros(12)
@@ -280,27 +287,14 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
             tt += h
             ub = 1.0 if tt >= st[UNB_RAMP_S] else 0.5 * (1.0 - math.cos(math.pi * tt / st[UNB_RAMP_S]))
             _forces(s, n, P, va, phiddot, pa + st[UNB_PHASE], ua * st[UNB_ME], tanh_pm, ambp, kx,
-                    axis_u, tdb_c, tdb_p, shaft_r, nod0, rec)
+                    axis_u, tdb_c, tdb_p, shaft_r, nod0, rec, amb_f)
             if sub == 0:
                 for i in range(3):
                     for c in range(5):
                         truth[5 * i + c, k] = rec[i, c]
                 for b in range(2):
-                    x = 0.0
-                    y = 0.0
-                    for j in range(n):
-                        x += P[2 * b, j] * s[j]
-                        y += P[2 * b + 1, j] * s[j]
-                    # AMB force on the rotor = the nonlinear remainder + the linear part kept in A.
-                    fx = nod0[2 * b]
-                    fy = nod0[2 * b + 1]
-                    for a in range(2):
-                        ax = 2 * b + a
-                        g = axis_u[ax, 0] * x + axis_u[ax, 1] * y
-                        fx += kx[ax] * g * axis_u[ax, 0]
-                        fy += kx[ax] * g * axis_u[ax, 1]
-                    truth[23 + 2 * b, k] = fx
-                    truth[24 + 2 * b, k] = fy
+                    truth[23 + 2 * b, k] = amb_f[b, 0]
+                    truth[24 + 2 * b, k] = amb_f[b, 1]
                 truth[27, k] = kphi
                 truth[28, k] = ishock
             if phiddot != 0.0:
@@ -341,7 +335,7 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                 for r in range(S):
                     base[r] = (1.0 - wgt) * sa[r] + wgt * sb[r]
             _forces(base, n, P, vb, phiddot, pb + st[UNB_PHASE], ub * st[UNB_ME], tanh_pm, ambp, kx,
-                    axis_u, tdb_c, tdb_p, shaft_r, nod1, rec)
+                    axis_u, tdb_c, tdb_p, shaft_r, nod1, rec, amb_f)
             for j in range(12):
                 dn[j] = nod1[j] - nod0[j]
             for r in range(S):
