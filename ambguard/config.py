@@ -186,6 +186,8 @@ class Rig:
     speed: Speed
     relevitation: Relevitation
     source_file: str = field(default="<memory>", compare=False)
+    # The YAML exactly as it was loaded: what recordings embed (the file may change afterwards).
+    source_text: str = field(default="", compare=False, repr=False)
 
     # Convenience look-ups used across services.
     def tdb(self, name: str) -> Tdb:
@@ -262,7 +264,7 @@ def _build(cls, data, key: str, file):
     if not isinstance(data, dict):
         raise ConfigError(file, key or "<top>", f"expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source_file"}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in ("source_file", "source_text")}
     unknown = sorted(set(data) - set(fields))
     if unknown:
         where = f"{key}." if key else ""
@@ -442,7 +444,7 @@ def parse_rig(text: str, file: str | Path | None = None) -> Rig:
         raise ConfigError(file, where, f"not valid YAML: {getattr(exc, 'problem', exc)}") from None
     rig = _build(Rig, data, "", file)
     _validate(rig, file)
-    return dataclasses.replace(rig, source_file=str(file) if file else "<memory>")
+    return dataclasses.replace(rig, source_file=str(file) if file else "<memory>", source_text=text)
 
 
 def load_rig(path: str | Path | None = None) -> Rig:
@@ -464,14 +466,13 @@ def packaged_rig_text() -> str:
 
 def rig_text(rig: Rig) -> str:
     """The YAML the rig was loaded from (embedded in recordings so that a replay needs nothing else)."""
-    if rig.source_file.endswith("(packaged)") or rig.source_file == "<memory>":
-        return packaged_rig_text() if rig.source_file.endswith("(packaged)") else yaml.safe_dump(to_dict(rig))
-    return Path(rig.source_file).read_text(encoding="utf-8")
+    return rig.source_text or yaml.safe_dump(to_dict(rig), sort_keys=False)
 
 
 def to_dict(obj) -> dict:
     d = dataclasses.asdict(obj)
     d.pop("source_file", None)
+    d.pop("source_text", None)
 
     def fix(v):
         if isinstance(v, tuple | list):

@@ -150,3 +150,16 @@ def test_deploy_client_config_selects_client_mode_against_a_router():
     assert json.loads(conf.get_json("mode")) == "client"
     assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7448"]
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+
+
+def test_rig_text_is_what_was_loaded_even_if_the_file_changes(tmp_path):
+    from ambguard.config import parse_rig, rig_text
+
+    p = tmp_path / "rig.yaml"
+    p.write_text(packaged_rig_text())
+    rig = load_rig(p)
+    p.write_text("changed after loading\n")
+    assert rig_text(rig) == packaged_rig_text()  # what a recording embeds is what the service runs
+    assert rig_text(load_rig()) == packaged_rig_text()
+    built = dataclasses.replace(rig, source_text="")  # a rig made in code: its YAML round-trips
+    assert parse_rig(rig_text(built)) == rig
