@@ -124,37 +124,44 @@ def current_gain_slope(gamma_m, control_a, k: AmbConstants):
                             + 2 * k.ks * im / np.cosh(k.ks * im * im) ** 2 / (k.gap_m + gamma_m) ** 2)
 
 
-FORCE_TOL_REL = 1e-10  # Newton stops when Eq. 2 meets the target force to this (relative, N)
+FLIN_TOL_A = 1e-9  # Newton stops when its next step is below this (A)
 
 
-def linearised_current(gamma_m: float, target_n: float, k: AmbConstants, limit_a: float, start_a: float = 0.0) -> float:
+def linearised_current(gamma_m: float, target_n: float, k: AmbConstants, limit_a: float, start_a: float = 0.0,
+                       tol_a: float = FLIN_TOL_A) -> float:
     """The control current I_c in [−limit, limit] with Eq. 2's f(γ, I_c) = target_n (exact force linearisation).
 
-    f is increasing in I_c on [−I0, I0]; safeguarded Newton from `start_a` (the kernel starts from the
-    previous sample's current), bisection when a step leaves the bracket, done when the force is met
-    to FORCE_TOL_REL; a target beyond what the limit gives is clipped to the limit. The kernel runs
-    the same algorithm.
+    f is increasing in I_c on [−I0, I0]. Newton from `start_a`, each iterate clipped to the limit; a limit whose Newton
+    step points further out is the answer (the target is beyond what the limit gives). Done when the
+    next step would be under tol_a: the evaluated point is returned, within about tol_a of the root.
+    Bisection on the bracket if Newton has not converged after 12 steps. The kernel finds the same
+    root faster (sim_rig.kernel._linearised_current: a local expansion of the tanh, starting from the
+    current extrapolated from its last two samples); tests hold it to the linear law sample by sample.
     """
     lo, hi = -limit_a, limit_a
-    if target_n >= force(gamma_m, hi, k):
-        return hi
-    if target_n <= force(gamma_m, lo, k):
-        return lo
     x = min(max(start_a, lo), hi)
-    tol = FORCE_TOL_REL * (1.0 + abs(target_n))
-    for _ in range(60):
-        r = force(gamma_m, x, k) - target_n
-        if abs(r) <= tol:
-            return float(x)
+    for it in range(64):
+        r = float(force(gamma_m, x, k)) - target_n
         if r > 0:
             hi = x
         else:
             lo = x
-        d = current_gain_slope(gamma_m, x, k)
-        xn = x - r / d if d > 0 else 0.5 * (lo + hi)
-        if not lo <= xn <= hi:
+        d = float(current_gain_slope(gamma_m, x, k))
+        if it < 12 and d > 0:
+            xn = x - r / d
+            if abs(xn - x) <= tol_a:
+                return float(x)
+            if xn >= limit_a:
+                if x == limit_a:
+                    return float(x)
+                xn = limit_a
+            elif xn <= -limit_a:
+                if x == -limit_a:
+                    return float(x)
+                xn = -limit_a
+        else:
+            if hi - lo <= tol_a:
+                return float(x)
             xn = 0.5 * (lo + hi)
-        if abs(xn - x) < 1e-14:
-            return float(xn)
         x = xn
     return float(x)

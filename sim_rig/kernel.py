@@ -10,7 +10,7 @@ Per control sample k (t_k = t0 + k·Ts):
      operating-point gain scale − its feed-forward (comp[:, 0:2]: 1, 0 when off), + PSSC phasor +
      shock half-sine; with force linearisation (comp[:, 4] = 1) that u is the bias-point-equivalent
      current and the coil current is solved from Eq. 2 so that f(γ_meas, I) = k_x0·γ_meas + k_i0·u
-     (comp[:, 5:7] = k_x0, k_i0; safeguarded Newton, as sim_rig.amb.linearised_current); clip at
+     (comp[:, 5:7] = k_x0, k_i0; Newton on a local expansion of the tanh, _linearised_current); clip at
      ±limit, held (ZOH) to t_{k+1};
   3. n_sub exponential steps (ETD2RK: exact linear part, nonlinear nodal forces — AMB remainder
      beyond the linearised negative stiffness, contact, unbalance — linear in time over the step
@@ -33,6 +33,10 @@ from numba import njit
 T, PHI, SPEED, SETPOINT, RAMP, UNB_RAMP_S, SHOCK_T0, SHOCK_ARMED, SHOCK_ARM_T, SHOCK_PHASE, \
     SHOCK_AMP, SHOCK_DUR, PSSC_ON, SMC_ON, SMC_EPS, KP_WIDTH, UNB_ME, UNB_PHASE, T_START = range(19)
 N_ST = 19
+# Force linearisation: once a Newton step is below this (A) the stepped point is taken; its error is about
+# the step squared times Eq. 2's curvature, < 1e-10 A (sim_rig.amb.linearised_current is the reference).
+FLIN_TOL_A = 1e-6
+TANH_STEP = 0.02  # largest tanh-argument move on one third-order expansion in _linearised_current
 
 N_RAW = 14
 N_TRUTH = 37  # 29 physics channels + the PSSC and SMC terms each axis added (truth of what was commanded)
@@ -122,37 +126,69 @@ def _amb_force(g, u, kf, ks, gap, i0):
 
 
 @njit(cache=True, fastmath=True)
-def _linearised_current(g, target, kf, ks, gap, i0, ilim, start):
-    """I_c in [−ilim, ilim] with Eq. 2's f(g, I_c) = target (sim_rig.amb.linearised_current, same algorithm)."""
-    lo = -ilim
-    hi = ilim
-    if target >= _amb_force(g, hi, kf, ks, gap, i0):
-        return hi
-    if target <= _amb_force(g, lo, kf, ks, gap, i0):
-        return lo
-    x = min(max(start, lo), hi)
-    tol = 1e-10 * (1.0 + abs(target))  # sim_rig.amb.FORCE_TOL_REL
-    for _ in range(60):
-        r = _amb_force(g, x, kf, ks, gap, i0) - target
-        if abs(r) <= tol:
-            return x
-        if r > 0.0:
-            hi = x
-        else:
-            lo = x
-        ip = i0 + x
-        im = i0 - x
-        chp = math.cosh(ks * ip * ip)
-        chm = math.cosh(ks * im * im)
-        d = (kf / ks) * (2.0 * ks * ip / (chp * chp) / ((gap - g) * (gap - g))
-                         + 2.0 * ks * im / (chm * chm) / ((gap + g) * (gap + g)))
-        xn = x - r / d if d > 0.0 else 0.5 * (lo + hi)
-        if not (lo <= xn <= hi):
-            xn = 0.5 * (lo + hi)
-        if abs(xn - x) < 1e-14:
-            return xn
-        x = xn
-    return x
+def _linearised_current(g, target, kf, ks, gap, i0, ilim, start, tol_a):
+    """I_c in [−ilim, ilim] with Eq. 2's f(g, I_c) = target, and tanh(k_s(I0 ± I_c)²) there.
+
+    The root sim_rig.amb.linearised_current finds (Newton from `start`, each iterate clipped to the
+    limit, a limit whose step points outward is the answer; once a step is under tol_a the stepped
+    point is returned, its error about the step squared),
+    with the two tanh of Eq. 2 evaluated once at `start` and expanded to third order about it
+    (tanh(z0 + h) = t + s h − t s h² + s(3t² − 1) h³/3, s = 1 − t²); a fresh expansion when an iterate
+    moves an argument by more than TANH_STEP (error < 2e-8 of the tanh). The kernel's Newton so costs
+    two tanh per sample and axis, like the plain PID path.
+    """
+    x = min(max(start, -ilim), ilim)
+    a = kf / ks
+    dp2 = (gap - g) * (gap - g)
+    dm2 = (gap + g) * (gap + g)
+    tp = 0.0
+    tm = 0.0
+    for _ in range(8):
+        ip0 = i0 + x
+        im0 = i0 - x
+        zp0 = ks * ip0 * ip0
+        zm0 = ks * im0 * im0
+        t_p = math.tanh(zp0)
+        t_m = math.tanh(zm0)
+        s_p = 1.0 - t_p * t_p
+        s_m = 1.0 - t_m * t_m
+        c3p = s_p * (3.0 * t_p * t_p - 1.0) / 3.0
+        c3m = s_m * (3.0 * t_m * t_m - 1.0) / 3.0
+        for _ in range(12):
+            ip = i0 + x
+            im = i0 - x
+            hp = ks * ip * ip - zp0
+            hm = ks * im * im - zm0
+            if abs(hp) > TANH_STEP or abs(hm) > TANH_STEP:
+                break
+            tp = t_p + hp * (s_p + hp * (-t_p * s_p + hp * c3p))
+            tm = t_m + hm * (s_m + hm * (-t_m * s_m + hm * c3m))
+            dtp = s_p + hp * (-2.0 * t_p * s_p + 3.0 * hp * c3p)
+            dtm = s_m + hm * (-2.0 * t_m * s_m + 3.0 * hm * c3m)
+            r = a * (tp / dp2 - tm / dm2) - target
+            d = a * (dtp * 2.0 * ks * ip / dp2 + dtm * 2.0 * ks * im / dm2)
+            xn = x - r / d
+            if abs(xn - x) <= tol_a and -ilim < xn < ilim:
+                # Converged: the Newton point (error ~ step², far below tol_a) with its tanh from the expansion.
+                ip = i0 + xn
+                im = i0 - xn
+                hp = ks * ip * ip - zp0
+                hm = ks * im * im - zm0
+                tp = t_p + hp * (s_p + hp * (-t_p * s_p + hp * c3p))
+                tm = t_m + hm * (s_m + hm * (-t_m * s_m + hm * c3m))
+                return xn, tp, tm
+            if xn >= ilim:
+                if x == ilim:
+                    return x, tp, tm
+                xn = ilim
+            elif xn <= -ilim:
+                if x == -ilim:
+                    return x, tp, tm
+                xn = -ilim
+            x = xn
+    ip = i0 + x
+    im = i0 - x
+    return x, math.tanh(ks * ip * ip), math.tanh(ks * im * im)
 
 
 @njit(cache=True, fastmath=True)
@@ -165,6 +201,7 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
     h = ts / n_sub
     twopi = 2.0 * math.pi
     cur = np.zeros(4)
+    cur_prev = np.zeros(4)
     tanh_pm = np.zeros((4, 2))
     rec = np.zeros((3, 5))
     amb_f = np.zeros((2, 2))
@@ -251,18 +288,22 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                     truth[29 + ax, k] = ipssc
                 u += shock_dir[ax] * ishock
                 if comp[ax, 4] > 0.5:
-                    # Exact force linearisation: the coil current that makes Eq. 2 give the bias-point law.
-                    u = _linearised_current(ymeas, comp[ax, 5] * ymeas + comp[ax, 6] * u,
-                                            ambp[0], ambp[1], ambp[2], ambp[3], ilim, cur[ax])
-                if u > ilim:
-                    u = ilim
-                elif u < -ilim:
-                    u = -ilim
+                    # Exact force linearisation: the coil current that makes Eq. 2 give the bias-point law,
+                    # Newton from the current extrapolated from the last two samples.
+                    u, tanh_pm[ax, 0], tanh_pm[ax, 1] = _linearised_current(
+                        ymeas, comp[ax, 5] * ymeas + comp[ax, 6] * u, ambp[0], ambp[1], ambp[2], ambp[3], ilim,
+                        2.0 * cur[ax] - cur_prev[ax], FLIN_TOL_A)
+                else:
+                    if u > ilim:
+                        u = ilim
+                    elif u < -ilim:
+                        u = -ilim
+                    ip = ambp[3] + u
+                    im = ambp[3] - u
+                    tanh_pm[ax, 0] = math.tanh(ambp[1] * ip * ip)
+                    tanh_pm[ax, 1] = math.tanh(ambp[1] * im * im)
+                cur_prev[ax] = cur[ax]
                 cur[ax] = u
-                ip = ambp[3] + u
-                im = ambp[3] - u
-                tanh_pm[ax, 0] = math.tanh(ambp[1] * ip * ip)
-                tanh_pm[ax, 1] = math.tanh(ambp[1] * im * im)
                 raw[8 + ax, k] = u
         raw[12, k] = s0
         raw[13, k] = 5.0 if kphi < st[KP_WIDTH] else 0.0
