@@ -24,8 +24,9 @@ def configure(parser) -> None:
 
     p = sub.add_parser("sweep", help="run-up 0→40 Hz then coast-down; contact bands at TDB1 (paper §2.2, §3.3)")
     common(p)
-    p.add_argument("--ramp", type=float, default=1.0, metavar="HZ_PER_S",
-                   help="speed ramp (default 1 Hz/s: quasi-steady, the whirl settles within a few tenths of a Hz)")
+    p.add_argument("--ramp", type=float, default=None, metavar="HZ_PER_S",
+                   help="speed ramp (default 0.1 Hz/s, sim_rig.scenarios.DEFAULT_SWEEP_RAMP_HZ_PER_S: quasi-steady; the "
+                        "run-up rub outlives its analytic end by about 0.5·ramp^(2/3) Hz, sim_rig/CALIBRATION.md)")
     p.add_argument("--start-hz", type=float, default=0.0, help="lowest speed (default 0 Hz, as in the paper)")
     p.add_argument("--top-hz", type=float, default=40.0, help="highest speed (default 40 Hz, as in the paper)")
     p.set_defaults(_sim=_sweep)
@@ -57,8 +58,10 @@ def _progress(label):
 
 
 def _sweep(args, rig) -> dict:
-    from sim_rig.scenarios import sweep_run
+    from sim_rig.scenarios import DEFAULT_SWEEP_RAMP_HZ_PER_S, sweep_run
 
+    if args.ramp is None:
+        args.ramp = DEFAULT_SWEEP_RAMP_HZ_PER_S
     if not args.ramp > 0:
         raise SystemExit(f"ambguard sim sweep: --ramp must be > 0 Hz/s, got {args.ramp}")
     if not 0 <= args.start_hz < args.top_hz <= rig.speed.max_hz:

@@ -11,6 +11,11 @@ import numpy as np
 
 from sim_rig.simulator import SimBlock, Simulator, run
 
+# Default sweep ramp: slow enough to be quasi-steady. Near the top of the bi-stable band the run-up rub
+# ends in a saddle-node, whose passage lags by about 0.5·(ramp/(Hz/s))^(2/3) Hz on the paper rig
+# (1 Hz/s: 0.5 Hz; 0.1 Hz/s: 0.1 Hz; sim_rig/CALIBRATION.md).
+DEFAULT_SWEEP_RAMP_HZ_PER_S = 0.1
+
 
 @dataclass
 class ShockResult:
@@ -76,7 +81,7 @@ def _span(speed, contact):
     return [round(float(s.min()), 2), round(float(s.max()), 2)]
 
 
-def sweep_run(rig, ramp_hz_per_s: float = 1.0, start_hz: float = 0.0, top_hz: float = 40.0, seed: int = 0,
+def sweep_run(rig, ramp_hz_per_s: float = DEFAULT_SWEEP_RAMP_HZ_PER_S, start_hz: float = 0.0, top_hz: float = 40.0, seed: int = 0,
               bin_hz: float = 0.1, progress=None, **sim_kw) -> SweepResult:
     """Run-up start→top at the ramp, then coast-down top→start at the same rate (paper §2.2, §3.3)."""
     sim = Simulator(rig, seed=seed, speed_hz=start_hz, **sim_kw)

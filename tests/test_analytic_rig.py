@@ -10,14 +10,16 @@ import math
 
 import numpy as np
 import pytest
+from helpers import set_e
 
 from ambguard.config import load_rig
 from sim_rig import amb, analytic, analytic_cache, analyze_cli, pid
 
-RIG = load_rig()  # set E of DESIGN.md (gravity on)
+RIG = load_rig()  # the paper rig: set G (sim_rig/CALIBRATION.md), gravity on
+RIG_E = set_e()  # DESIGN.md set E, the starting set, for the prototype checks
 
 
-def set_c(rig=RIG):
+def set_c(rig=RIG_E):
     """DESIGN.md set C: same layout, no gravity, TDB1 at 0.72 m, Kp 7000, Kd 5.0."""
     tdbs = tuple(dataclasses.replace(t, position_m=0.72) if t.name == "TDB1" else t for t in rig.tdbs)
     ctrl = dataclasses.replace(rig.controller, kp_a_per_m=7000.0, kd_a_s_per_m=5.0)
@@ -27,12 +29,38 @@ def set_c(rig=RIG):
 
 @pytest.fixture(scope="module")
 def model_e():
+    return analytic.rig_model(RIG_E)
+
+
+@pytest.fixture(scope="module")
+def model_g():
     return analytic.rig_model(RIG)
 
 
 @pytest.fixture(scope="module")
 def rig_c():
     return set_c()
+
+
+def test_paper_rig_has_two_rubs_at_28hz_and_none_at_35hz(model_g):
+    # Issue 4's must-show, paper §3.2 / Fig. 8, linearised at the bias point: two roots with f_n > 0 at
+    # 28 Hz (paper's model: 81 N and 251.9 N at ϕ ≈ 0.99 and 2.58 rad), none at 35 Hz. Set G gives
+    # 36.4 N and 356.2 N (its ϕ are measured from its own unbalance reference); the linear contact-free
+    # orbit at TDB1 (420 µm) fits the 450 µm clearance, so 28 Hz is bi-stable.
+    a28 = analytic.steady_rub(RIG, 28.0, model=model_g)
+    fn = sorted(r.normal_force_n for r in a28.roots)
+    assert len(fn) == 2 and fn[0] > 0
+    assert fn[0] < fn[1] < 2.0 * 251.9  # the paper's levels within a factor of two (a goal, not the condition)
+    for r in a28.roots:
+        assert r.tangential_force_n == pytest.approx(0.15 * r.normal_force_n, rel=1e-9)
+    assert a28.free_orbit_fits
+    a35 = analytic.steady_rub(RIG, 35.0, model=model_g)
+    assert a35.roots == ()
+    pos = a35.curves.normal_force_n > 0
+    assert np.all(a35.curves.tangential_force_n[pos] < 0.15 * a35.curves.normal_force_n[pos])
+    # and not by a hair: the rub band ends more than 2 Hz below 35 Hz
+    m = analytic.rub_map(RIG, np.arange(20.0, 36.01, 0.5), model=model_g)
+    assert len(m.bands_hz) == 1 and m.bands_hz[0][0] < 28.0 and 30.0 < m.bands_hz[0][1] < 33.0
 
 
 def test_set_c_has_two_rubs_at_28hz_and_none_at_35hz(rig_c):
@@ -54,12 +82,13 @@ def test_set_c_has_two_rubs_at_28hz_and_none_at_35hz(rig_c):
                   < 0.15 * a35.curves.normal_force_n[a35.curves.normal_force_n > 0])
 
 
-def test_bias_point_bearing_is_the_pid_impedance_and_isotropic(model_e):
-    # At the bias point each axis is k_i·C(iΩ) − k_x with the paper's 2e6 N/m and 487 N/A, and two
-    # equal axes at ±45° give the same complex stiffness in x and y with no cross terms.
-    b = analytic.linearise_bearings(RIG, model_e, 28.0, gravity=False)
-    z = complex(pid.bearing_impedance(pid.coefficients(RIG.controller), 2e6, 487.0, 28.0))
-    for brg in b:
+def test_bias_point_bearing_is_the_pid_impedance_and_isotropic(model_g):
+    # At the bias point each axis is k_i·C(iΩ) − k_x with the paper's 2e6 N/m and 487 N/A (C with the
+    # bearing's own gain scales), and two equal axes at ±45° give the same complex stiffness in x and y
+    # with no cross terms.
+    b = analytic.linearise_bearings(RIG, model_g, 28.0, gravity=False)
+    for brg, cfg in zip(b, RIG.amb.bearings, strict=True):
+        z = complex(pid.bearing_impedance(pid.coefficients(RIG.controller, cfg), 2e6, 487.0, 28.0))
         assert brg.isotropic
         assert brg.impedance_xy[0, 0] == pytest.approx(z, rel=1e-6)
         assert brg.negative_stiffness_n_per_m[0] == pytest.approx(2e6, rel=1e-6)
@@ -69,8 +98,8 @@ def test_gravity_point_axes_carry_equal_weight_currents_and_stay_isotropic(model
     # DESIGN.md: about 0.72 A per axis. Weight straight down, axes at ±45°: equal projections, so
     # k_x and k_i (even in I_c) are equal on both axes and the bearing stays isotropic, but softer
     # in current gain than at bias.
-    b = analytic.linearise_bearings(RIG, model_e, 28.0, gravity=True)
-    k = amb.constants_for(RIG.amb)
+    b = analytic.linearise_bearings(RIG_E, model_e, 28.0, gravity=True)
+    k = amb.constants_for(RIG_E.amb)
     for brg in b:
         ia, ib = brg.operating_current_a
         assert ia == pytest.approx(ib, rel=1e-9)
@@ -79,7 +108,7 @@ def test_gravity_point_axes_carry_equal_weight_currents_and_stay_isotropic(model
         kx, ki = amb.linearise(k, 0.0, ia)
         assert brg.current_gain_n_per_a == pytest.approx((ki, ki))
         assert ki < 487.0
-    bias = analytic.linearise_bearings(RIG, model_e, 28.0, gravity=False)
+    bias = analytic.linearise_bearings(RIG_E, model_e, 28.0, gravity=False)
     assert b[0].stiffness_n_per_m < bias[0].stiffness_n_per_m
 
 
@@ -88,7 +117,7 @@ def test_contact_free_response_peaks_at_the_first_forward_critical(model_e, grav
     # DESIGN.md set E: first forward critical 25.1 Hz at bias, 24.3 Hz at the gravity current; the
     # synchronous response at TDB1 must peak within 1 Hz of it (damping shifts the peak slightly).
     speeds = np.arange(20.0, 30.0, 0.1)
-    r = [analytic.steady_rub(RIG, float(s), gravity=gravity, model=model_e, n_phase=8, currents=False)
+    r = [analytic.steady_rub(RIG_E, float(s), gravity=gravity, model=model_e, n_phase=8, currents=False)
          .contact_free[0].radius_m for s in speeds]
     assert abs(speeds[int(np.argmax(r))] - critical_hz) < 1.0
 
@@ -98,38 +127,38 @@ def test_set_e_map_brackets_the_prototype_bistable_band(model_e):
     # only screen: its rub band must contain that band at both linearisation points, and the map must
     # not claim rub far from the first critical (15 Hz, 60 Hz).
     for gravity in (False, True):
-        m = analytic.rub_map(RIG, np.arange(15.0, 60.0, 0.5), gravity=gravity, model=model_e)
+        m = analytic.rub_map(RIG_E, np.arange(15.0, 60.0, 0.5), gravity=gravity, model=model_e)
         assert any(lo <= 27.5 and hi >= 31.0 for lo, hi in m.bands_hz), m.bands_hz
         assert not m.contains(15.0) and not m.contains(59.5)
         # refined edges fall between grid points and keep the flags' verdict
         for lo, hi in m.bands_hz:
-            assert analytic.steady_rub(RIG, lo + 2e-3, gravity=gravity, model=model_e).curves.rub_possible
-            assert not analytic.steady_rub(RIG, lo - 2e-3, gravity=gravity, model=model_e).curves.rub_possible
-            assert analytic.steady_rub(RIG, hi - 2e-3, gravity=gravity, model=model_e).curves.rub_possible
-            assert not analytic.steady_rub(RIG, hi + 2e-3, gravity=gravity, model=model_e).curves.rub_possible
+            assert analytic.steady_rub(RIG_E, lo + 2e-3, gravity=gravity, model=model_e).curves.rub_possible
+            assert not analytic.steady_rub(RIG_E, lo - 2e-3, gravity=gravity, model=model_e).curves.rub_possible
+            assert analytic.steady_rub(RIG_E, hi - 2e-3, gravity=gravity, model=model_e).curves.rub_possible
+            assert not analytic.steady_rub(RIG_E, hi + 2e-3, gravity=gravity, model=model_e).curves.rub_possible
 
 
 def test_set_e_numbers_at_28_and_35hz_are_reported_as_found(model_e):
-    # Characterisation of set E at the bias point (kept so that a change is noticed and explained):
+    # Characterisation of set E at the bias point (why it was replaced by set G for the paper rig):
     # the linear contact-free orbit at TDB1 at 28 Hz exceeds the 0.45 mm clearance (the time domain's
     # 0.42 mm relies on the nonlinear AMB), leaving one rub root; at 35 Hz the linear balance admits
     # two roots that DESIGN.md says the time simulation never reaches.
-    a28 = analytic.steady_rub(RIG, 28.0, model=model_e)
-    a35 = analytic.steady_rub(RIG, 35.0, model=model_e)
+    a28 = analytic.steady_rub(RIG_E, 28.0, model=model_e)
+    a35 = analytic.steady_rub(RIG_E, 35.0, model=model_e)
     assert not a28.free_orbit_fits and len(a28.roots) == 1
     assert a35.free_orbit_fits and len(a35.roots) == 2
 
 
-def test_rub_solution_satisfies_the_full_system(model_e):
+def test_rub_solution_satisfies_the_full_system(model_g):
     # At a root, the full response (Eq. 12 with the node on the circle) leaves zero residual away from
     # the contact node, and the residual at the node is the contact force of Eq. 16 with f_t = μ f_n.
-    a = analytic.steady_rub(RIG, 30.0, model=model_e)
+    a = analytic.steady_rub(RIG, 30.0, model=model_g)
     t = RIG.tdb("TDB1")
     brg = a.bearings
-    D = analytic.dynamic_stiffness(model_e.M, model_e.C, model_e.K, model_e.G, 30.0,
-                                   [(d, b.impedance_xy) for d, b in zip(model_e.amb_dofs, brg, strict=True)])
-    F = analytic.unbalance_vector(D.shape[0], 30.0, model_e.unbalances)
-    ix, iy = model_e.tdb_dofs["TDB1"]
+    D = analytic.dynamic_stiffness(model_g.M, model_g.C, model_g.K, model_g.G, 30.0,
+                                   [(d, b.impedance_xy) for d, b in zip(model_g.amb_dofs, brg, strict=True)])
+    F = analytic.unbalance_vector(D.shape[0], 30.0, model_g.unbalances)
+    ix, iy = model_g.tdb_dofs["TDB1"]
     for r in a.roots:
         Q = analytic.rub_displacements(D, F, (ix, iy), t.clearance_m, r.phase_rad)
         res = D @ Q - F
@@ -141,9 +170,9 @@ def test_rub_solution_satisfies_the_full_system(model_e):
         np.testing.assert_allclose(res[[ix, iy]], want, rtol=1e-8, atol=1e-8 * r.normal_force_n)
 
 
-def test_unbalance_comes_from_the_rig_disk(model_e):
+def test_unbalance_comes_from_the_rig_disk(model_g):
     # paper §2.2: 10^4 g·mm at Disk 2 is the only unbalance of the rig.
-    ((dofs, me, ph),) = model_e.unbalances
+    ((dofs, me, ph),) = model_g.unbalances
     n2 = next(d for d in RIG.disks if d.name == "Disk2")
     assert me == pytest.approx(0.01) and ph == n2.unbalance.phase_rad
 

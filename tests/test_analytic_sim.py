@@ -1,11 +1,11 @@
 """Analytic steady rub against the time simulation (sim_rig.scenarios, which `ambguard sim shock/sweep` wrap).
 
-Numbers measured on the paper rig (set E) with the committed simulator: shock at 28 Hz, gravity off,
-steady TDB1 force 471 N at every shock phase tried (0/90/180/270°) against the analytic 432.6 N
-(+9 %); gravity on 539 N against 474 N at the gravity point (+14 %, outside 10 %: the weight's DC
-current moves the nonlinear AMB operating point, DESIGN.md). Sweeps 15→40→15 Hz at 1 Hz/s:
-bi-stable 29.0–35.3 Hz (gravity off) and 27.8–31.0 Hz (gravity on), inside the map's rub bands
-22.2–40.5 Hz and 21.6–38.7 Hz.
+Numbers measured on the paper rig (set G) with the committed simulator (sim_rig/CALIBRATION.md):
+shock at 28 Hz, gravity off, steady TDB1 force 353.6 N against the analytic 356.2 N (−0.7 %); at
+30 Hz 462.5 N against 468.7 N (−1.3 %). With gravity on the force linearisation makes the loop the
+bias-point law, so the same roots apply. Sweeps 20→36→20 Hz at the default 0.1 Hz/s: bi-stable about
+27.6–32.1 Hz inside the map's rub band 22.0–32.29 Hz; at 1 Hz/s the run-up rub outlives the band's
+end (32.46 Hz), the lag of a ramped passage through the saddle-node where the two roots merge.
 """
 
 from __future__ import annotations
@@ -22,22 +22,41 @@ scenarios = pytest.importorskip("sim_rig.scenarios")
 
 pytestmark = pytest.mark.slow
 
-RIG_E = load_rig()
-RIG_E_NOGRAV = dataclasses.replace(RIG_E, gravity_m_per_s2=0.0, tdb_centres_on_static_equilibrium=False)
+RIG = load_rig()
+RIG_NOGRAV = dataclasses.replace(RIG, gravity_m_per_s2=0.0, tdb_centres_on_static_equilibrium=False)
 
 
-def test_shock_at_28hz_settles_on_the_analytic_rub_force_without_gravity():
-    r = scenarios.shock_run(RIG_E_NOGRAV, 28.0, shock_phase_deg=0.0)
+@pytest.mark.parametrize("speed", [28.0, 30.0])
+@pytest.mark.parametrize("rig", [RIG_NOGRAV, RIG], ids=["gravity-off", "gravity-on"])
+def test_shock_settles_on_the_analytic_rub_force(rig, speed):
+    # Issue 4: the steady TDB1 normal force after the shock agrees with the root it settles on within 10 %.
+    r = scenarios.shock_run(rig, speed, shock_phase_deg=0.0, seed=1)
     assert r.persistent_contact
-    roots = analytic.steady_rub(RIG_E_NOGRAV, 28.0).roots
+    roots = analytic.steady_rub(RIG, speed, gravity=False).roots
     nearest = min(roots, key=lambda x: abs(x.normal_force_n - r.steady_contact_force_n))
+    assert nearest is max(roots, key=lambda x: x.normal_force_n)  # the upper root is the stable rub
     assert r.steady_contact_force_n == pytest.approx(nearest.normal_force_n, rel=0.10)
 
 
-@pytest.mark.parametrize("rig", [RIG_E_NOGRAV, RIG_E], ids=["gravity-off", "gravity-on"])
-def test_map_band_brackets_the_sweep_bistable_band(rig):
-    sweep = scenarios.sweep_run(rig, ramp_hz_per_s=1.0, start_hz=15.0, top_hz=40.0)
+@pytest.fixture(scope="module")
+def band_map():
+    m = analytic.rub_map(RIG_NOGRAV, np.arange(15.0, 40.01, 0.25))
+    assert len(m.bands_hz) == 1
+    return m.bands_hz[0]
+
+
+@pytest.mark.parametrize("rig", [RIG_NOGRAV, RIG], ids=["gravity-off", "gravity-on"])
+def test_map_band_brackets_the_quasi_steady_sweep_bistable_band(rig, band_map):
+    sweep = scenarios.sweep_run(rig, start_hz=20.0, top_hz=36.0)  # the default ramp of `ambguard sim sweep`
     assert sweep.bistable_band_hz is not None
     lo, hi = sweep.bistable_band_hz
-    m = analytic.rub_map(rig, np.arange(15.0, 45.01, 0.25), gravity=rig.gravity_m_per_s2 > 0)
-    assert any(a <= lo and b >= hi for a, b in m.bands_hz), (m.bands_hz, sweep.bistable_band_hz)
+    assert lo <= 28.0 and hi >= 30.0
+    assert band_map[0] <= lo and hi <= band_map[1], (band_map, sweep.bistable_band_hz)
+
+
+def test_a_fast_ramp_carries_the_rub_past_the_analytic_band(band_map):
+    # At 1 Hz/s the run-up rub lasts beyond the speed where the rub roots merge (ramp lag at a
+    # saddle-node), which is why the cross-check uses the quasi-steady default ramp.
+    fast = scenarios.sweep_run(RIG_NOGRAV, 1.0, start_hz=20.0, top_hz=36.0)
+    slow = scenarios.sweep_run(RIG_NOGRAV, start_hz=20.0, top_hz=36.0)
+    assert fast.contact_runup_hz[1] > band_map[1] > slow.contact_runup_hz[1]

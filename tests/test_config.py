@@ -134,7 +134,7 @@ def test_missing_file_and_non_mapping(tmp_path):
 
 def test_exponent_floats_without_dot_are_numbers(tmp_path):
     # PyYAML's YAML 1.1 reads "5e7" as a string; our loader must read it as 5e7.
-    p = _mutated(tmp_path, lambda d: None)
+    p = _mutated(tmp_path, lambda d: d["tdbs"][0].update(contact_stiffness_n_per_m=50000000.0))
     text = p.read_text().replace("50000000.0", "5e7")
     p.write_text(text)
     assert load_rig(p).tdb("TDB1").contact_stiffness_n_per_m == 5e7

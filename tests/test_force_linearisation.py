@@ -6,13 +6,14 @@ import dataclasses
 
 import numpy as np
 import pytest
+from helpers import SET_E_PATH, set_e
 
-from ambguard.config import ConfigError, load_rig, packaged_rig_text
+from ambguard.config import ConfigError, load_rig
 from sim_rig import amb, analytic, pid
 from sim_rig.critical import whirl_modes
 from sim_rig.simulator import Simulator, run
 
-RIG = load_rig()
+RIG = set_e()  # DESIGN.md set E: plain PID, no per-bearing scales (the keys' defaults)
 
 
 def with_ctrl(rig, **kw):
@@ -27,7 +28,7 @@ def with_bearing_gains(rig, kp=(1.0, 1.0), kd=(1.0, 1.0)):
 def test_config_defaults_and_validation(tmp_path):
     assert RIG.controller.force_linearisation is False
     assert all(b.kp_scale == 1.0 and b.kd_scale == 1.0 for b in RIG.amb.bearings)
-    src = packaged_rig_text()
+    src = SET_E_PATH.read_text()
     p = tmp_path / "r.yaml"
     p.write_text(src.replace("  preload_integrators: true", "  preload_integrators: true\n  force_linearisation: true"))
     assert load_rig(p).controller.force_linearisation is True

@@ -8,15 +8,15 @@ import dataclasses
 
 import numpy as np
 import pytest
-from helpers import reference_pid_currents
+from helpers import SET_E_PATH, reference_pid_currents, set_e
 
-from ambguard.config import ConfigError, load_rig, packaged_rig_text
+from ambguard.config import ConfigError, load_rig
 from sim_rig import amb, analytic, pid
 from sim_rig.critical import first_critical_speeds, whirl_modes
 from sim_rig.simulator import Simulator, run
 from sim_rig.tools.screen_issue4 import variant
 
-RIG = load_rig()
+RIG = set_e()  # DESIGN.md set E: plain PID, no per-bearing scales (the keys' defaults)
 
 
 def compensated(rig=RIG, on=True):
@@ -24,7 +24,7 @@ def compensated(rig=RIG, on=True):
 
 
 def test_key_is_optional_off_by_default_and_type_checked(tmp_path):
-    src = packaged_rig_text()
+    src = SET_E_PATH.read_text()
     base = "\n".join(ln for ln in src.splitlines() if "operating_point_compensation:" not in ln)
     p = tmp_path / "r.yaml"
     p.write_text(base)

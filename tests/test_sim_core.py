@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import reference_pid_currents
+from helpers import reference_pid_currents, set_e
 
 from ambguard.config import load_rig
 from sim_rig import amb, pid
@@ -49,8 +49,9 @@ def test_levitated_rotor_without_unbalance_shock_or_gravity_stays_at_rest(rig):
     assert np.allclose(b.raw[8:12], sim.static.axis_currents_a[:, None], atol=1e-6)
 
 
-def test_compiled_loop_implements_the_pid_law_of_pid_py(rig):
+def test_compiled_loop_implements_the_pid_law_of_pid_py():
     """Recompute the currents from the recorded AMB-plane probe volts with pid.coefficients' difference equations."""
+    rig = set_e()  # the plain PID on the coil currents (the paper rig linearises Eq. 2: test_force_linearisation)
     sim = Simulator(rig, speed_hz=22.0, seed=3)
     b = run(sim, 0.5)
     c = pid.coefficients(rig.controller)
@@ -142,7 +143,8 @@ def test_shock_at_35_hz_ends_contact_free_for_all_8_phases(shock_table):
         assert 0.0 < r.contact_after_shock_s < 0.5  # the shock did make contact, briefly
 
 
-def test_pssc_phasor_adds_synchronous_current(rig):
+def test_pssc_phasor_adds_synchronous_current():
+    rig = set_e()  # plain PID: the PSSC phasor lands on the coil current as it is
     sim = Simulator(rig, gravity=False, unbalance=False, noise=False, speed_hz=30.0)
     sim.set_pssc([1.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0], True)
     b = run(sim, 0.02)

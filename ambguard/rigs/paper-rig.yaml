@@ -1,12 +1,12 @@
 # The paper's AMB-flexible rotor facility (Su, Gu, Keogh, Yu, Ren: "Shock-induced persistent contact
 # and synchronous re-levitation control in an AMB-rotor system"), as a simulated rig.
-# "paper §x" marks a number the paper gives; "chosen" marks a number we chose (the starting set E of
-# ../shared/DESIGN.md, tuned against the paper's behaviour) — calibration notes live in sim_rig/.
+# "paper §x" marks a number the paper gives; "chosen" marks a number we chose (set G: found from set E of
+# ../shared/DESIGN.md by a search against the paper's behaviour) — sim_rig/CALIBRATION.md has how.
 # Positions are metres from the non-drive end; x horizontal, y vertical (up).
 schema_version: 1
 rig_id: paper-rig
 kind: simulated
-description: AMB-flexible rotor facility of the reference paper, simulated (set E, gravity on)
+description: AMB-flexible rotor facility of the reference paper, simulated (set G, gravity on)
 gravity_m_per_s2: 9.81                      # chosen: gravity on (the paper's analysis has none)
 tdb_centres_on_static_equilibrium: true     # chosen: TDBs aligned on the levitated sag, as on a real rig
 
@@ -22,15 +22,15 @@ shaft:
   damping_beta_s: 2.0e-6                    # chosen: structural damping C = 2e-6 K
 
 disks:                                      # paper §2.2: four 10 kg disks of 10 cm radius
-  - {name: Disk1, position_m: 0.60, mass_kg: 10.0, radius_m: 0.10, width_m: 0.04}    # positions, width chosen
+  - {name: Disk1, position_m: 0.639, mass_kg: 10.0, radius_m: 0.10, width_m: 0.04}   # positions (0.235 m pitch), width chosen
   - name: Disk2
-    position_m: 0.85
+    position_m: 0.874
     mass_kg: 10.0
     radius_m: 0.10
     width_m: 0.04
     unbalance: {amount_kg_m: 0.01, phase_rad: 0.0}   # paper §2.2: 10^4 g·mm at Disk 2; phase chosen
-  - {name: Disk3, position_m: 1.15, mass_kg: 10.0, radius_m: 0.10, width_m: 0.04}
-  - {name: Disk4, position_m: 1.40, mass_kg: 10.0, radius_m: 0.10, width_m: 0.04}
+  - {name: Disk3, position_m: 1.109, mass_kg: 10.0, radius_m: 0.10, width_m: 0.04}
+  - {name: Disk4, position_m: 1.344, mass_kg: 10.0, radius_m: 0.10, width_m: 0.04}
 
 amb:
   bias_current_a: 4.3                       # paper §2.2
@@ -41,41 +41,44 @@ amb:
   control_current_limit_a: 4.3              # chosen: a coil current never reverses (|Ic| <= I0)
   axis_angles_deg: [45.0, -45.0]            # chosen: axes at ±45° from vertical like the sensors (weight shared)
   bearings:
-    - {name: AMB1, position_m: 0.25}        # chosen
-    - {name: AMB2, position_m: 1.75}        # chosen
+    # chosen; per-bearing gain scales on Kp and Kd (commissioned per bearing, as on a real rig)
+    - {name: AMB1, position_m: 0.28, kp_scale: 1.028, kd_scale: 0.935}
+    - {name: AMB2, position_m: 1.72, kp_scale: 0.935, kd_scale: 0.903}
 
 controller:
   sample_rate_hz: 10000.0                   # paper §4.1: 10 kHz
-  kp_a_per_m: 7600.0                        # chosen (set E)
-  ki_a_per_m_s: 8.0e4                       # chosen (set E)
-  kd_a_s_per_m: 6.5                         # chosen (set E)
-  derivative_filter_hz: 2000.0              # chosen: derivative filter time constant 1/(2π·2000) s
-  preload_integrators: true                 # chosen: start levitated with the weight current in the integrators
+  kp_a_per_m: 7261.0                        # chosen (set G)
+  ki_a_per_m_s: 6.19e4                      # chosen (set G)
+  kd_a_s_per_m: 8.58                        # chosen (set G)
+  derivative_filter_hz: 1820.0              # chosen: derivative filter time constant 1/(2π·1820) s
+  preload_integrators: true                 # chosen: start levitated with the weight force in the integrators
+  force_linearisation: true                 # chosen: coil currents from inverting Eq. 2, so the loop is the bias-point
+                                            # law at any operating point (the weight no longer detunes it)
 
 tdbs:
   - name: TDB1
     kind: bushing                           # paper §2.2: bronze bushing on stiff springs and dampers
-    position_m: 0.90                        # chosen (paper: "close to the rotor disks")
+    position_m: 1.015                       # chosen (paper: "close to the rotor disks"): between Disk2 and Disk3
     clearance_m: 0.45e-3                    # paper §2.2
-    contact_stiffness_n_per_m: 5.0e7        # chosen (set E; bushing support in series)
-    contact_damping_n_s_per_m: 2.0e3        # chosen (set E)
+    contact_stiffness_n_per_m: 9.7e7        # chosen (bushing support in series)
+    contact_damping_n_s_per_m: 8.8e3        # chosen (bushing support damper)
     friction_coefficient: 0.15              # paper §3.1
     friction_velocity_tolerance_m_per_s: 0.01   # chosen
     force_exponent: 1.0                     # chosen: linear penalty law
   - name: TDB2
     kind: rolling                           # paper §2.2
-    position_m: 0.15                        # chosen
+    position_m: 0.18                        # chosen: 0.10 m outboard of the AMB
     clearance_m: 0.7e-3                     # paper §2.2
-    contact_stiffness_n_per_m: 5.0e7        # chosen
+    contact_stiffness_n_per_m: 5.69e7       # chosen
     contact_damping_n_s_per_m: 2.0e3        # chosen
     friction_coefficient: 0.15              # chosen (same as TDB1)
     friction_velocity_tolerance_m_per_s: 0.01   # chosen
     force_exponent: 1.0                     # chosen
   - name: TDB3
     kind: rolling                           # paper §2.2
-    position_m: 1.85                        # chosen
+    position_m: 1.82                        # chosen: 0.10 m outboard of the AMB
     clearance_m: 0.7e-3                     # paper §2.2
-    contact_stiffness_n_per_m: 5.0e7        # chosen
+    contact_stiffness_n_per_m: 5.69e7       # chosen
     contact_damping_n_s_per_m: 2.0e3        # chosen
     friction_coefficient: 0.15              # chosen
     friction_velocity_tolerance_m_per_s: 0.01   # chosen
@@ -88,16 +91,16 @@ sensors:
   noise_v_rms: 0.005                        # chosen: 5 mV rms (0.6 µm), seeded
   planes:                                   # paper §2.2: pairs at ±45° either side of vertical
     - name: S1S2
-      position_m: 0.97                      # paper §2.2: 7 cm from TDB1 (0.83 would fall inside Disk 2)
+      position_m: 1.085                     # paper §2.2: 7 cm from TDB1 (clear of Disk3's face by 4 mm)
       probes: [{name: S1, angle_deg: 45.0}, {name: S2, angle_deg: -45.0}]
     - name: S3S4
-      position_m: 0.25                      # paper §2.2: at AMB1 (collocated)
+      position_m: 0.28                      # paper §2.2: at AMB1 (collocated)
       probes: [{name: S3, angle_deg: 45.0}, {name: S4, angle_deg: -45.0}]
     - name: S5S6
-      position_m: 1.75                      # paper §2.2: at AMB2 (collocated)
+      position_m: 1.72                      # paper §2.2: at AMB2 (collocated)
       probes: [{name: S5, angle_deg: 45.0}, {name: S6, angle_deg: -45.0}]
     - name: S7S8
-      position_m: 1.92                      # chosen (the paper does not place S7/S8): 7 cm outboard of TDB3
+      position_m: 1.89                      # chosen (the paper does not place S7/S8): 7 cm outboard of TDB3
       probes: [{name: S7, angle_deg: 45.0}, {name: S8, angle_deg: -45.0}]
 
 shock:
