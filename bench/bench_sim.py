@@ -32,9 +32,11 @@ def _rtf(sim, block=10000, repeats=5) -> float:
 
 def _solve_ivp_rtf(sim, window_s=0.01) -> float:
     """The same reduced equations with scipy.integrate.solve_ivp restarted every control period (RK45),
-    the PID law evaluated in Python between periods, from the simulator's saved state."""
+    the controller law (PID, per-bearing gains, force linearisation as the rig has them) evaluated in
+    Python between periods, from the simulator's saved state."""
     from scipy.integrate import solve_ivp
 
+    from sim_rig import amb as amb_mod
     from sim_rig import kernel as kn
     from sim_rig import pid as pid_mod
     from sim_rig.model import system_matrix
@@ -47,6 +49,10 @@ def _solve_ivp_rtf(sim, window_s=0.01) -> float:
     pid_state = sim.pid_state.copy()
     phi = float(sim.st[kn.PHI])
     c = pid_mod.coefficients(sim.rig.controller)
+    comp = sim._comp  # per-bearing gain scales and the force-linearisation constants, as the kernel gets them
+    flin = bool(sim.rig.controller.force_linearisation)
+    k = amb_mod.constants_for(sim.rig.amb)
+    ilim = sim._ilim
     me = float(sim.st[kn.UNB_ME])
     ph0 = float(sim.st[kn.UNB_PHASE])
     nod = np.zeros(12)
@@ -77,7 +83,10 @@ def _solve_ivp_rtf(sim, window_s=0.01) -> float:
                 pid_state[ax, 0] += c.ki_ts * yk
                 pid_state[ax, 1] = c.d_pole * pid_state[ax, 1] + c.d_gain * (yk - pid_state[ax, 2])
                 pid_state[ax, 2] = yk
-                u = np.clip(-(c.kp * yk + pid_state[ax, 0] + pid_state[ax, 1]), -4.3, 4.3)
+                u = -(comp[ax, 2] * c.kp * yk + pid_state[ax, 0] + comp[ax, 3] * pid_state[ax, 1])
+                if flin:  # the rig's exact force linearisation (Eq. 2 inverted, sim_rig.amb)
+                    u = amb_mod.linearised_current(yk, comp[ax, 5] * yk + comp[ax, 6] * u, k, ilim, u)
+                u = min(max(u, -ilim), ilim)
                 tanh_pm[ax] = np.tanh(ks * (bias + u) ** 2), np.tanh(ks * (bias - u) ** 2)
         sol = solve_ivp(rhs, (0.0, sim.ts), s, method="RK45", rtol=1e-6, atol=1e-12)
         s = sol.y[:, -1]

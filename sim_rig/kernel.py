@@ -34,8 +34,9 @@ T, PHI, SPEED, SETPOINT, RAMP, UNB_RAMP_S, SHOCK_T0, SHOCK_ARMED, SHOCK_ARM_T, S
     SHOCK_AMP, SHOCK_DUR, PSSC_ON, SMC_ON, SMC_EPS, KP_WIDTH, UNB_ME, UNB_PHASE, T_START = range(19)
 N_ST = 19
 # Force linearisation: once a Newton step is below this (A) the stepped point is taken; its error is about
-# the step squared times Eq. 2's curvature, < 1e-10 A (sim_rig.amb.linearised_current is the reference).
-FLIN_TOL_A = 1e-6
+# the step squared times |f''/2f'| of Eq. 2 (< 0.5 /A), so < 5e-9 A (sim_rig.amb.linearised_current is the
+# reference; the kernel's currents are tested against the linear law to 1e-6).
+FLIN_TOL_A = 1e-4
 TANH_STEP = 0.02  # largest tanh-argument move on one third-order expansion in _linearised_current
 
 N_RAW = 14
@@ -139,6 +140,40 @@ def _linearised_current(g, target, kf, ks, gap, i0, ilim, start, tol_a):
     """
     x = min(max(start, -ilim), ilim)
     a = kf / ks
+    rp2 = 1.0 / ((gap - g) * (gap - g))
+    rm2 = 1.0 / ((gap + g) * (gap + g))
+    # Fast path (almost every sample): two steps on one expansion, no branches inside; taken when the
+    # last step is under tol_a, the iterate stays inside the limits and the expansion holds.
+    ip0 = i0 + x
+    im0 = i0 - x
+    zp0 = ks * ip0 * ip0
+    zm0 = ks * im0 * im0
+    t_p = math.tanh(zp0)
+    t_m = math.tanh(zm0)
+    s_p = 1.0 - t_p * t_p
+    s_m = 1.0 - t_m * t_m
+    c2p = -t_p * s_p
+    c2m = -t_m * s_m
+    c3p = s_p * (3.0 * t_p * t_p - 1.0) / 3.0
+    c3m = s_m * (3.0 * t_m * t_m - 1.0) / 3.0
+    # Newton at the start (h = 0 there), then a chord step with the same slope: its error is the first
+    # step's error times the slope's relative change over that step (~1e-3), far below tol_a.
+    rd = 1.0 / (a * 2.0 * ks * (s_p * ip0 * rp2 + s_m * im0 * rm2))
+    step = (a * (t_p * rp2 - t_m * rm2) - target) * rd
+    xf = x - step
+    ip = i0 + xf
+    im = i0 - xf
+    hp = ks * ip * ip - zp0
+    hm = ks * im * im - zm0
+    step = (a * ((t_p + hp * (s_p + hp * (c2p + hp * c3p))) * rp2
+                 - (t_m + hm * (s_m + hm * (c2m + hm * c3m))) * rm2) - target) * rd
+    xf = xf - step
+    ip = i0 + xf
+    im = i0 - xf
+    hp = ks * ip * ip - zp0
+    hm = ks * im * im - zm0
+    if abs(step) <= tol_a and -ilim < xf < ilim and abs(hp) <= TANH_STEP and abs(hm) <= TANH_STEP:
+        return (xf, t_p + hp * (s_p + hp * (c2p + hp * c3p)), t_m + hm * (s_m + hm * (c2m + hm * c3m)))
     dp2 = (gap - g) * (gap - g)
     dm2 = (gap + g) * (gap + g)
     tp = 0.0
@@ -200,8 +235,6 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
     S = 2 * n
     h = ts / n_sub
     twopi = 2.0 * math.pi
-    cur = np.zeros(4)
-    cur_prev = np.zeros(4)
     tanh_pm = np.zeros((4, 2))
     rec = np.zeros((3, 5))
     amb_f = np.zeros((2, 2))
@@ -289,10 +322,13 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                 u += shock_dir[ax] * ishock
                 if comp[ax, 4] > 0.5:
                     # Exact force linearisation: the coil current that makes Eq. 2 give the bias-point law,
-                    # Newton from the current extrapolated from the last two samples.
+                    # Newton from u plus the last sample's nonlinear offset I − u (the noise in u, which the
+                    # derivative term amplifies, moves I and u alike; the offset changes slowly).
+                    uc = u
                     u, tanh_pm[ax, 0], tanh_pm[ax, 1] = _linearised_current(
                         ymeas, comp[ax, 5] * ymeas + comp[ax, 6] * u, ambp[0], ambp[1], ambp[2], ambp[3], ilim,
-                        2.0 * cur[ax] - cur_prev[ax], FLIN_TOL_A)
+                        u + pid_state[ax, 3], FLIN_TOL_A)
+                    pid_state[ax, 3] = u - uc
                 else:
                     if u > ilim:
                         u = ilim
@@ -302,8 +338,6 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                     im = ambp[3] - u
                     tanh_pm[ax, 0] = math.tanh(ambp[1] * ip * ip)
                     tanh_pm[ax, 1] = math.tanh(ambp[1] * im * im)
-                cur_prev[ax] = cur[ax]
-                cur[ax] = u
                 raw[8 + ax, k] = u
         raw[12, k] = s0
         raw[13, k] = 5.0 if kphi < st[KP_WIDTH] else 0.0

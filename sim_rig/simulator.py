@@ -166,7 +166,9 @@ class Simulator:
         self.st[kn.UNB_ME] = me
         self.st[kn.UNB_PHASE] = ph
         self.s = np.concatenate([m.eta_static, np.zeros(n)])
-        self.pid_state = np.zeros((4, 3))  # integrator, filtered derivative, previous input per axis
+        # Per axis: integrator, filtered derivative, previous input; the force linearisation's last
+        # offset I − u between coil current and bias-point command (its Newton starts from u + offset).
+        self.pid_state = np.zeros((4, 4))
         if rig.controller.preload_integrators:
             if rig.controller.force_linearisation:
                 # The integrator carries the static weight force: k_i0·u = f(0, I_s) on each axis.
@@ -174,6 +176,8 @@ class Simulator:
             else:
                 # u = −scale·I holds the weight (the feed-forward is zero at the static point).
                 self.pid_state[:, 0] = -self.static.axis_currents_a / self._comp[:, 0]
+        if rig.controller.force_linearisation:
+            self.pid_state[:, 3] = self.static.axis_currents_a + self.pid_state[:, 0]  # I_s − u_s, u_s = −integrator
         self.smc_state = np.zeros((4, 2))
         self.pssc_amp = np.zeros(4)
         self.pssc_phase = np.zeros(4)
