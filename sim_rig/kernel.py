@@ -126,6 +126,21 @@ def _amb_force(g, u, kf, ks, gap, i0):
     return (kf / ks) * (math.tanh(ks * ip * ip) / ((gap - g) * (gap - g)) - math.tanh(ks * im * im) / ((gap + g) * (gap + g)))
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _tanh_expansion(x, ks, i0):
+    """Eq. 2's coil arguments z± = k_s(I0 ± x)² and the third-order expansion of tanh about them:
+    tanh(z + h) ≈ t + s h + c2 h² + c3 h³ with s = 1 − t², c2 = −t s, c3 = s(3t² − 1)/3."""
+    ip = i0 + x
+    im = i0 - x
+    zp = ks * ip * ip
+    zm = ks * im * im
+    tp = math.tanh(zp)
+    tm = math.tanh(zm)
+    sp = 1.0 - tp * tp
+    sm = 1.0 - tm * tm
+    return zp, zm, tp, tm, sp, sm, -tp * sp, -tm * sm, sp * (3.0 * tp * tp - 1.0) / 3.0, sm * (3.0 * tm * tm - 1.0) / 3.0
+
+
 @njit(cache=True, fastmath=True)
 def _linearised_current(g, target, kf, ks, gap, i0, ilim, start, tol_a):
     """I_c in [−ilim, ilim] with Eq. 2's f(g, I_c) = target, and tanh(k_s(I0 ± I_c)²) there.
@@ -146,16 +161,7 @@ def _linearised_current(g, target, kf, ks, gap, i0, ilim, start, tol_a):
     # last step is under tol_a, the iterate stays inside the limits and the expansion holds.
     ip0 = i0 + x
     im0 = i0 - x
-    zp0 = ks * ip0 * ip0
-    zm0 = ks * im0 * im0
-    t_p = math.tanh(zp0)
-    t_m = math.tanh(zm0)
-    s_p = 1.0 - t_p * t_p
-    s_m = 1.0 - t_m * t_m
-    c2p = -t_p * s_p
-    c2m = -t_m * s_m
-    c3p = s_p * (3.0 * t_p * t_p - 1.0) / 3.0
-    c3m = s_m * (3.0 * t_m * t_m - 1.0) / 3.0
+    zp0, zm0, t_p, t_m, s_p, s_m, c2p, c2m, c3p, c3m = _tanh_expansion(x, ks, i0)
     # Newton at the start (h = 0 there), then a chord step with the same slope: its error is the first
     # step's error times the slope's relative change over that step (~1e-3), far below tol_a.
     rd = 1.0 / (a * 2.0 * ks * (s_p * ip0 * rp2 + s_m * im0 * rm2))
@@ -174,21 +180,10 @@ def _linearised_current(g, target, kf, ks, gap, i0, ilim, start, tol_a):
     hm = ks * im * im - zm0
     if abs(step) <= tol_a and -ilim < xf < ilim and abs(hp) <= TANH_STEP and abs(hm) <= TANH_STEP:
         return (xf, t_p + hp * (s_p + hp * (c2p + hp * c3p)), t_m + hm * (s_m + hm * (c2m + hm * c3m)))
-    dp2 = (gap - g) * (gap - g)
-    dm2 = (gap + g) * (gap + g)
     tp = 0.0
     tm = 0.0
     for _ in range(8):
-        ip0 = i0 + x
-        im0 = i0 - x
-        zp0 = ks * ip0 * ip0
-        zm0 = ks * im0 * im0
-        t_p = math.tanh(zp0)
-        t_m = math.tanh(zm0)
-        s_p = 1.0 - t_p * t_p
-        s_m = 1.0 - t_m * t_m
-        c3p = s_p * (3.0 * t_p * t_p - 1.0) / 3.0
-        c3m = s_m * (3.0 * t_m * t_m - 1.0) / 3.0
+        zp0, zm0, t_p, t_m, s_p, s_m, c2p, c2m, c3p, c3m = _tanh_expansion(x, ks, i0)
         for _ in range(12):
             ip = i0 + x
             im = i0 - x
@@ -196,12 +191,12 @@ def _linearised_current(g, target, kf, ks, gap, i0, ilim, start, tol_a):
             hm = ks * im * im - zm0
             if abs(hp) > TANH_STEP or abs(hm) > TANH_STEP:
                 break
-            tp = t_p + hp * (s_p + hp * (-t_p * s_p + hp * c3p))
-            tm = t_m + hm * (s_m + hm * (-t_m * s_m + hm * c3m))
-            dtp = s_p + hp * (-2.0 * t_p * s_p + 3.0 * hp * c3p)
-            dtm = s_m + hm * (-2.0 * t_m * s_m + 3.0 * hm * c3m)
-            r = a * (tp / dp2 - tm / dm2) - target
-            d = a * (dtp * 2.0 * ks * ip / dp2 + dtm * 2.0 * ks * im / dm2)
+            tp = t_p + hp * (s_p + hp * (c2p + hp * c3p))
+            tm = t_m + hm * (s_m + hm * (c2m + hm * c3m))
+            dtp = s_p + hp * (2.0 * c2p + 3.0 * hp * c3p)
+            dtm = s_m + hm * (2.0 * c2m + 3.0 * hm * c3m)
+            r = a * (tp * rp2 - tm * rm2) - target
+            d = a * 2.0 * ks * (dtp * ip * rp2 + dtm * im * rm2)
             xn = x - r / d
             if abs(xn - x) <= tol_a and -ilim < xn < ilim:
                 # Converged: the Newton point (error ~ step², far below tol_a) with its tanh from the expansion.
@@ -209,8 +204,8 @@ def _linearised_current(g, target, kf, ks, gap, i0, ilim, start, tol_a):
                 im = i0 - xn
                 hp = ks * ip * ip - zp0
                 hm = ks * im * im - zm0
-                tp = t_p + hp * (s_p + hp * (-t_p * s_p + hp * c3p))
-                tm = t_m + hm * (s_m + hm * (-t_m * s_m + hm * c3m))
+                tp = t_p + hp * (s_p + hp * (c2p + hp * c3p))
+                tm = t_m + hm * (s_m + hm * (c2m + hm * c3m))
                 return xn, tp, tm
             if xn >= ilim:
                 if x == ilim:
