@@ -380,24 +380,26 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                 if it == 1 and wgt == 0.0:
                     break
                 ib = min(i0 + it, nb - 1)
-                E = E_tab[ib]
-                G0P = G0P_tab[ib]
+                ET = E_tab[ib]  # the tables are transposed (Simulator): ET[j] is column j of E
+                G0PT = G0P_tab[ib]
                 c0 = c0_tab[ib]
                 tgt = sa if it == 0 else sb
                 for r in range(S):
-                    acc = c0[r]
-                    for j in range(S):
-                        acc += E[r, j] * s[j]
-                    for j in range(12):
-                        acc += G0P[r, j] * nod0[j]
-                    tgt[r] = acc
-                if phiddot != 0.0:
-                    G0 = G0_tab[ib]
+                    tgt[r] = c0[r]
+                for j in range(S):
+                    sj = s[j]
                     for r in range(S):
-                        acc = 0.0
-                        for j in range(n):
-                            acc += G0[r, j] * fk[j]
-                        tgt[r] += acc
+                        tgt[r] += ET[j, r] * sj
+                for j in range(12):
+                    fj = nod0[j]
+                    for r in range(S):
+                        tgt[r] += G0PT[j, r] * fj
+                if phiddot != 0.0:
+                    G0T = G0_tab[ib]
+                    for j in range(n):
+                        fj = fk[j]
+                        for r in range(S):
+                            tgt[r] += G0T[j, r] * fj
             if wgt == 0.0:
                 for r in range(S):
                     base[r] = sa[r]
@@ -414,13 +416,12 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                 if it == 1 and wgt == 0.0:
                     break
                 ib = min(i0 + it, nb - 1)
-                G1P = G1P_tab[ib]
+                G1PT = G1P_tab[ib]
                 wt = (1.0 - wgt) if it == 0 else wgt
-                for r in range(S):
-                    acc = 0.0
-                    for j in range(12):
-                        acc += G1P[r, j] * dn[j]
-                    s[r] += wt * acc
+                for j in range(12):
+                    dj = wt * dn[j]
+                    for r in range(S):
+                        s[r] += G1PT[j, r] * dj
         st[PHI] = phi + twopi * 0.5 * (s0 + s1) * ts
         if st[PHI] > 1e6:
             st[PHI] = st[PHI] % twopi

@@ -105,10 +105,12 @@ class Simulator:
         self.n_sub = int(n_sub)
         n = m.n
         nb = int(math.ceil(rig.speed.max_hz / self.SPEED_GRID_HZ)) + 2
+        # Step tables per speed, stored transposed (column j of E is row j here): the kernel accumulates
+        # column by column, a contiguous vectorisable update instead of one serial dot product per row.
         self._E = np.zeros((nb, 2 * n, 2 * n))
-        self._G0 = np.zeros((nb, 2 * n, n))
-        self._G0P = np.zeros((nb, 2 * n, 12))
-        self._G1P = np.zeros((nb, 2 * n, 12))
+        self._G0 = np.zeros((nb, n, 2 * n))
+        self._G0P = np.zeros((nb, 12, 2 * n))
+        self._G1P = np.zeros((nb, 12, 2 * n))
         self._c0 = np.zeros((nb, 2 * n))
         self._built = np.zeros(nb, dtype=bool)
         from sim_rig import amb as amb_mod
@@ -258,8 +260,8 @@ class Simulator:
                 E, G0, G1 = step_tables(self.model, i * g, h)
                 P12 = self.model.P[:12]
                 # Forces enter through the 12 nodal rows; gravity is constant, so its Γ1 part vanishes.
-                self._E[i], self._G0[i] = E, G0
-                self._G0P[i], self._G1P[i] = G0 @ P12.T, G1 @ P12.T
+                self._E[i], self._G0[i] = E.T, G0.T
+                self._G0P[i], self._G1P[i] = (G0 @ P12.T).T, (G1 @ P12.T).T
                 self._c0[i] = G0 @ self.model.fg_r
                 self._built[i] = True
 
