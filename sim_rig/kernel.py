@@ -44,6 +44,18 @@ N_TRUTH = 37  # 29 physics channels + the PSSC and SMC terms each axis added (tr
 
 
 @njit(cache=True, fastmath=True, inline="always")
+def _tanh(z):
+    """tanh through one exp: 1 − 2/(e^{2z} + 1), within a few ulp of math.tanh for the kernel's arguments
+    and about twice as fast here (libm's tanh goes through expm1); saturated beyond |z| = 20 (tanh = ±1 to
+    1e-17), which also keeps e^{2z} finite under fastmath."""
+    if z > 20.0:
+        return 1.0
+    if z < -20.0:
+        return -1.0
+    return 1.0 - 2.0 / (math.exp(2.0 * z) + 1.0)
+
+
+@njit(cache=True, fastmath=True, inline="always")
 def _forces(s, n, P, phidot, phiddot, phi, unb_scale, tanh_pm, ambp, kx, axis_u, tdb_c, tdb_p, shaft_r, nod, rec,
             amb_f):
     """Nodal forces (12, P-row order) at modal state s, beyond gravity and the linear AMB part; contact truth in
@@ -101,7 +113,7 @@ def _forces(s, n, P, phidot, phiddot, phi, unb_scale, tanh_pm, ambp, kx, axis_u,
                 fn = 0.0
             vt = vy * ca - vx * sa
             vr = phidot * shaft_r + vt
-            ft = tdb_p[i, 3] * fn * math.tanh(vr / tdb_p[i, 4])
+            ft = tdb_p[i, 3] * fn * _tanh(vr / tdb_p[i, 4])
             nod[rx] += -ca * fn + sa * ft
             nod[rx + 1] += -sa * fn - ca * ft
         else:
@@ -120,13 +132,6 @@ def _forces(s, n, P, phidot, phiddot, phi, unb_scale, tanh_pm, ambp, kx, axis_u,
 
 
 @njit(cache=True, fastmath=True, inline="always")
-def _amb_force(g, u, kf, ks, gap, i0):
-    ip = i0 + u
-    im = i0 - u
-    return (kf / ks) * (math.tanh(ks * ip * ip) / ((gap - g) * (gap - g)) - math.tanh(ks * im * im) / ((gap + g) * (gap + g)))
-
-
-@njit(cache=True, fastmath=True, inline="always")
 def _tanh_expansion(x, ks, i0):
     """Eq. 2's coil arguments z± = k_s(I0 ± x)² and the third-order expansion of tanh about them:
     tanh(z + h) ≈ t + s h + c2 h² + c3 h³ with s = 1 − t², c2 = −t s, c3 = s(3t² − 1)/3."""
@@ -134,8 +139,8 @@ def _tanh_expansion(x, ks, i0):
     im = i0 - x
     zp = ks * ip * ip
     zm = ks * im * im
-    tp = math.tanh(zp)
-    tm = math.tanh(zm)
+    tp = _tanh(zp)
+    tm = _tanh(zm)
     sp = 1.0 - tp * tp
     sm = 1.0 - tm * tm
     return zp, zm, tp, tm, sp, sm, -tp * sp, -tm * sm, sp * (3.0 * tp * tp - 1.0) / 3.0, sm * (3.0 * tm * tm - 1.0) / 3.0
@@ -218,7 +223,7 @@ def _linearised_current(g, target, kf, ks, gap, i0, ilim, start, tol_a):
             x = xn
     ip = i0 + x
     im = i0 - x
-    return x, math.tanh(ks * ip * ip), math.tanh(ks * im * im)
+    return x, _tanh(ks * ip * ip), _tanh(ks * im * im)
 
 
 @njit(cache=True, fastmath=True)
@@ -331,8 +336,8 @@ def run_block(nsamp, n_sub, ts, st, s, E_tab, G0P_tab, G1P_tab, c0_tab, G0_tab, 
                         u = -ilim
                     ip = ambp[3] + u
                     im = ambp[3] - u
-                    tanh_pm[ax, 0] = math.tanh(ambp[1] * ip * ip)
-                    tanh_pm[ax, 1] = math.tanh(ambp[1] * im * im)
+                    tanh_pm[ax, 0] = _tanh(ambp[1] * ip * ip)
+                    tanh_pm[ax, 1] = _tanh(ambp[1] * im * im)
                 raw[8 + ax, k] = u
         raw[12, k] = s0
         raw[13, k] = 5.0 if kphi < st[KP_WIDTH] else 0.0
