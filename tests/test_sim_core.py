@@ -32,6 +32,16 @@ def test_amb_linearised_at_bias_gives_paper_numbers_and_saturates_near_1500_n(ri
     assert 1500.0 - f9 < 0.5 * ki * 0.1 * rig.amb.control_current_limit_a
 
 
+def test_kernel_tanh_matches_math_tanh():
+    # The compiled loop's tanh (one exp) against libm over the coil-term range (k_s(I0 ± I_c)² ≤ 1.4),
+    # the friction law's range and the saturation switch at |z| = 20.
+    from sim_rig.kernel import _tanh
+
+    z = np.concatenate([np.linspace(-30.0, 30.0, 60001), np.linspace(-1e-3, 1e-3, 2001), [19.999, 20.0, 20.001]])
+    got = np.array([_tanh(float(v)) for v in z])
+    assert np.max(np.abs(got - np.tanh(z))) < 4e-16
+
+
 def test_raw_channels_are_the_bus_order():
     bus = pytest.importorskip("bus.codec")
     assert RAW_NAMES == bus.RAW_CHANNEL_NAMES
