@@ -71,7 +71,7 @@ def first_critical_speeds(rig, gravity: bool = True, lo_hz: float = 10.0, hi_hz:
     def mode_freq(spin, direction):
         modes = whirl_modes(rig, spin, spin, gravity, fe)
         cands = [m for m in modes if m[2] == direction and m[0] > 1.0]
-        # The lowest mode of that sense near the band (the 24–25 Hz "first flexural" mode of set E).
+        # The lowest mode of that sense near the band (the 24–25 Hz "first flexural" mode of sets E and G).
         f = [m[0] for m in cands if lo_hz * 0.5 < m[0] < hi_hz * 2]
         return min(f, key=lambda x: abs(x - spin)) if f else float("nan")
 
