@@ -136,7 +136,8 @@ def linearised_current(gamma_m: float, target_n: float, k: AmbConstants, limit_a
     next step would be under tol_a: the evaluated point is returned, within about tol_a of the root.
     Bisection on the bracket if Newton has not converged after 12 steps. The kernel finds the same
     root faster (sim_rig.kernel._linearised_current: a local expansion of the tanh, starting from the
-    current extrapolated from its last two samples); tests hold it to the linear law sample by sample.
+    bias-point command u plus the last sample's offset I − u); tests hold it to the linear law sample
+    by sample.
     """
     lo, hi = -limit_a, limit_a
     x = min(max(start_a, lo), hi)

@@ -154,9 +154,9 @@ def _linearised_current(g, target, kf, ks, gap, i0, ilim, start, tol_a):
     limit, a limit whose step points outward is the answer; once a step is under tol_a the stepped
     point is returned, its error about the step squared),
     with the two tanh of Eq. 2 evaluated once at `start` and expanded to third order about it
-    (tanh(z0 + h) = t + s h − t s h² + s(3t² − 1) h³/3, s = 1 − t²); a fresh expansion when an iterate
-    moves an argument by more than TANH_STEP (error < 2e-8 of the tanh). The kernel's Newton so costs
-    two tanh per sample and axis, like the plain PID path.
+    (_tanh_expansion); a fresh expansion when an iterate moves an argument by more than TANH_STEP
+    (error < 2e-8 of the tanh). The kernel's Newton so costs two tanh per sample and axis, like the
+    plain PID path.
     """
     x = min(max(start, -ilim), ilim)
     a = kf / ks
