@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 import time
 from pathlib import Path
@@ -16,11 +15,6 @@ SET_E_PATH = Path(__file__).parent / "data" / "set-e.yaml"
 
 def set_e():
     return load_rig(SET_E_PATH)
-
-
-def plain_pid(rig):
-    """rig with its controller's force linearisation off: the plain PID law of sim_rig.pid on the coil currents."""
-    return dataclasses.replace(rig, controller=dataclasses.replace(rig.controller, force_linearisation=False))
 
 
 def wait_for(cond, timeout_s: float = 10.0, poll_s: float = 0.02) -> bool:

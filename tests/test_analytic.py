@@ -3,21 +3,20 @@ Eq. 12/14 algebra against a direct solve, and the force extraction against a tim
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
+from helpers import set_e
 
 from ambguard.config import load_rig
 from sim_rig import analytic as an
 from sim_rig import pid
 
 RIG = load_rig()
-# The solver-vs-Eq. 1 checks use a fixed PID (DESIGN.md's set E gains), not the paper rig's, so a
-# recalibration of the rig cannot move the speeds where the rigid case has none, one or two roots.
-PID = pid.coefficients(dataclasses.replace(RIG.controller, kp_a_per_m=7600.0, ki_a_per_m_s=8.0e4, kd_a_s_per_m=6.5,
-                                           derivative_filter_hz=2000.0))
+# The solver-vs-Eq. 1 checks use set E's PID, not the paper rig's, so a recalibration of the rig cannot
+# move the speeds where the rigid case has none, one or two roots.
+PID = pid.coefficients(set_e().controller)
 KX, KI = 2.0e6, 487.0  # paper §2.2 bias-point AMB numbers
 
 
