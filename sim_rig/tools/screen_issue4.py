@@ -45,6 +45,12 @@ def variant(rig, *, tdb1, kp, ki, kd, dfilt, beta, amb=None, disks=None):
         shaft=dc.replace(rig.shaft, damping_beta_s=beta))
 
 
+def layout_ok(tdb1, disks, amb) -> bool:
+    """TDB1 clear of the disks (3.5 cm) and inside the AMB span; the disks inside the AMB span (4 cm)."""
+    return (min(abs(tdb1 - d) for d in disks) >= 0.035 and amb[0] + 0.05 < tdb1 < amb[1] - 0.05
+            and disks[0] >= amb[0] + 0.04 and disks[-1] <= amb[1] - 0.04)
+
+
 def roots_and_orbit(rig, model, speed_hz, gravity):
     a = analytic.steady_rub(rig, speed_hz, model=model, gravity=gravity, currents=False, n_phase=360)
     return sorted(round(r.normal_force_n, 1) for r in a.roots), round(a.contact_free[0].semi_major_m * 1e6, 1)
@@ -69,8 +75,7 @@ def main(argv=None) -> int:
             kw["amb"] = (round(rng.uniform(0.15, 0.35), 2), round(rng.uniform(1.65, 1.85), 2))
         disks = kw.get("disks") or tuple(d.position_m for d in base.disks)
         amb = kw.get("amb") or tuple(b.position_m for b in base.amb.bearings)
-        if (min(abs(kw["tdb1"] - d) for d in disks) < 0.035 or not amb[0] + 0.05 < kw["tdb1"] < amb[1] - 0.05
-                or disks[0] < amb[0] + 0.04 or disks[-1] > amb[1] - 0.04):
+        if not layout_ok(kw["tdb1"], disks, amb):
             continue
         rig = variant(base, **kw)
         clear = rig.tdb("TDB1").clearance_m * 1e6

@@ -30,6 +30,7 @@ import numpy as np
 from ambguard.config import load_rig
 from sim_rig import analytic, scenarios
 from sim_rig.critical import first_critical_speeds
+from sim_rig.tools.screen_issue4 import layout_ok as screen_layout_ok
 from sim_rig.tools.screen_issue4 import variant
 
 SET_E = Path(__file__).resolve().parents[2] / "tests" / "data" / "set-e.yaml"
@@ -81,9 +82,9 @@ def draw_local(rng, b):
 
 
 def layout_ok(kw) -> bool:
-    d, a, t = kw["disks"], kw["amb"], kw["tdb1"]
-    return (min(abs(t - x) for x in d) >= 0.035 and a[0] + 0.05 < t < a[1] - 0.05 and d[0] >= a[0] + 0.04
-            and d[-1] <= a[1] - 0.04 and a[1] + 0.10 <= 1.97 and a[0] - 0.10 >= 0.03)
+    """screen_issue4's layout rule, and room on the shaft for TDB2/TDB3 0.10 m outboard of the AMBs."""
+    a = kw["amb"]
+    return screen_layout_ok(kw["tdb1"], kw["disks"], a) and a[1] + 0.10 <= 1.97 and a[0] - 0.10 >= 0.03
 
 
 def evaluate(base, kw, order_30):
