@@ -5,7 +5,10 @@ What the plant router (deploy/zenoh/router.json5) and each service's client conf
     DIR/ca.pem                     the CA certificate every link is verified against
     DIR/ca-key.pem                 the CA's key (keep it off the plant hosts once the certificates exist)
     DIR/<identity>.pem, -key.pem   certificate (CN = identity) and key of rig, daq, record, monitor,
-                                   relevitate, view, operator, router
+                                   relevitate, view, operator, router; for a fleet (--rigs rig-01,rig-02,
+                                   or --topology FILE: the identities its services declare) those of
+                                   record, view, operator and router, and per rig rig-01.rig,
+                                   rig-01.daq, rig-01.monitor, rig-01.relevitate, ... (ambguard.router)
     DIR/passwords.txt              `user:password` lines, the router's usrpwd dictionary (TLS off)
     DIR/<identity>-usrpwd.json5    that identity's client config for the usrpwd router (it holds the password)
 
@@ -29,7 +32,16 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from ambguard.router import DEFAULT_PORT, IDENTITIES, ROUTER, SCOUTING_OFF, validate_identity
+from ambguard.router import (
+    DEFAULT_PORT,
+    IDENTITIES,
+    ROUTER,
+    SCOUTING_OFF,
+    fleet_identities,
+    parse_rigs,
+    topology_identities,
+    validate_identity,
+)
 
 DEFAULT_DAYS = 365
 ROUTER_SANS = ("localhost", "127.0.0.1", "::1")
@@ -88,6 +100,9 @@ def make_certs(directory: str | Path, *, identities=IDENTITIES, router_names=(),
     if not isinstance(days, int) or days < 1:
         raise ValueError(f"certificate validity must be a whole number of days >= 1, got {days!r}")
     identities = [validate_identity(i) for i in identities]
+    dup = sorted({i for i in identities if identities.count(i) > 1})
+    if dup:
+        raise ValueError(f"identity {dup[0]!r} is listed twice")
     for n in router_names:
         if not n or any(c.isspace() for c in n) or "/" in n:
             raise ValueError(f"--router-name must be a host name or an IP address, got {n!r}")
@@ -162,11 +177,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--router-name", action="append", default=[], metavar="HOST|IP",
                         help="a further name clients dial the router by (repeatable); localhost, 127.0.0.1 "
                              "and ::1 are always in its certificate")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--rigs", metavar="RIG,RIG", default=None,
+                       help="a fleet's rig ids: an identity per rig for rig, daq, monitor and relevitate "
+                            "(<rig id>.<role>, e.g. rig-01.daq), and record, view, operator and router for all")
+    which.add_argument("--topology", metavar="FILE", default=None,
+                       help="the identities a topology's services declare (`identity:`), and the router's")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        issued = make_certs(args.directory, router_names=args.router_name, days=args.days)
+        if args.rigs is not None:
+            identities = fleet_identities(parse_rigs(args.rigs))
+        elif args.topology is not None:
+            identities = topology_identities(args.topology)
+        else:
+            identities = list(IDENTITIES)
+        issued = make_certs(args.directory, identities=identities, router_names=args.router_name, days=args.days)
     except ValueError as e:
         print(f"ambguard certs: {e}", file=sys.stderr)
         return 2

@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import signal
 import sys
 import threading
@@ -50,16 +51,88 @@ ROUTER = "router"
 # Identities: the TLS common name or usrpwd user of each client, and the router's own certificate.
 IDENTITIES = ("rig", "daq", "record", "monitor", "relevitate", "view", "operator", ROUTER)
 ALL_RIGS = "*"
+# In a fleet (several rigs on one router) the roles that serve one rig have an identity per rig,
+# `<rig id>.<role>` (rig_identity), whose grants name that rig's keys only; the others serve every rig.
+PER_RIG = ("rig", "daq", "monitor", "relevitate")
+SCOPE_SEP = "."
 HEALTH = "health"  # the per-service Health stats topic (registry.HEALTH_TOPIC), as a grant's topic name
 DEFAULT_PORT = 7447
 
 
+def rig_identity(role: str, rig_id: str) -> str:
+    """The identity of `role` on one rig of a fleet: `<rig id>.<role>`, e.g. `rig-01.daq`.
+
+    The dot: a rig id never ends in a role after a dot of its own that could be mistaken (the role is
+    what follows the last dot, and roles have none), it is a character of an X.509 PrintableString
+    (the common name needs no UTF8String) and of a DNS name (the leaf's subject alternative name
+    carries the identity as a dNSName), it is not the usrpwd dictionary's `user:password` separator,
+    and a Zenoh ACL subject is any string. `@` would be none of the middle two."""
+    if role not in PER_RIG:
+        raise ValueError(f"{role!r} has no identity per rig; the per-rig roles are {', '.join(PER_RIG)}")
+    return f"{keys.validate_name(rig_id)}{SCOPE_SEP}{role}"
+
+
+def split_identity(identity: str) -> tuple[str, str | None]:
+    """(role, rig id) of an identity: ('daq', 'rig-01') for `rig-01.daq`, ('record', None) for `record`."""
+    if isinstance(identity, str) and identity in IDENTITIES:
+        return identity, None
+    rig, sep, role = identity.rpartition(SCOPE_SEP) if isinstance(identity, str) else ("", "", "")
+    if sep and role in PER_RIG:
+        try:
+            return role, keys.validate_name(rig)
+        except ValueError:
+            pass
+    raise ValueError(f"unknown identity {identity!r}; the bus identities are {', '.join(IDENTITIES)}, "
+                     f"and <rig id>{SCOPE_SEP}<role> for a rig of a fleet (roles {', '.join(PER_RIG)})")
+
+
 def validate_identity(identity: str) -> str:
-    """An identity is a bus service name (keys.validate_name) and one of IDENTITIES."""
-    keys.validate_name(identity, "identity")
-    if identity not in IDENTITIES:
-        raise ValueError(f"unknown identity {identity!r}; the bus identities are {', '.join(IDENTITIES)}")
+    """An identity is one of IDENTITIES, or a per-rig role scoped to a rig (`rig-01.daq`)."""
+    split_identity(identity)
     return identity
+
+
+def fleet_identities(rigs) -> list[str]:
+    """Every identity of a fleet's router: the roles that serve every rig, each per-rig role of each rig
+    (grouped by rig), and the router's."""
+    rigs = validate_rigs(rigs)
+    return ([i for i in IDENTITIES if i not in PER_RIG and i != ROUTER]
+            + [rig_identity(role, r) for r in rigs for role in PER_RIG] + [ROUTER])
+
+
+def validate_rigs(rigs) -> list[str]:
+    """A fleet's rig ids: at least one, each a valid rig id, none twice."""
+    rigs = list(rigs)
+    if not rigs:
+        raise ValueError("a fleet needs at least one rig id")
+    for r in rigs:
+        keys.validate_name(r)
+    dup = sorted({r for r in rigs if rigs.count(r) > 1})
+    if dup:
+        raise ValueError(f"rig id {dup[0]!r} is listed twice")
+    return rigs
+
+
+def parse_rigs(text: str) -> list[str]:
+    """'rig-01,rig-02' (commas or spaces) -> the validated list."""
+    return validate_rigs([x for x in re.split(r"[,\s]+", text.strip()) if x])
+
+
+def rigs_of(identities) -> list[str]:
+    """The rigs that per-rig identities name, in order of first appearance. A per-rig role without a rig
+    among them is an error: on a fleet's router it would be nobody."""
+    rigs: list[str] = []
+    plain = []
+    for ident in identities:
+        role, rig = split_identity(ident)
+        if rig is None and role in PER_RIG:
+            plain.append(ident)
+        elif rig is not None and rig not in rigs:
+            rigs.append(rig)
+    if rigs and plain:
+        raise ValueError(f"identity {plain[0]!r} is for every rig, but the others are per rig: name it "
+                         f"<rig id>{SCOPE_SEP}{plain[0]} (e.g. {rig_identity(plain[0], rigs[0])})")
+    return rigs
 
 
 @dataclass(frozen=True)
@@ -108,6 +181,33 @@ GRANTS: dict[str, Grant] = {
 }
 
 
+def topology_identities(path) -> list[str]:
+    """The identities a topology file's services declare, each once in file order, then the router's.
+    A service without one, or with one no router knows, is an error naming its stanza."""
+    from ambguard.topology import TopologyError, load_topology
+
+    topo = load_topology(path)
+    out: list[str] = []
+    for name, spec in topo.services.items():
+        where = f"services.{name}.identity"
+        if spec.identity is None:
+            raise TopologyError(topo.source_file, where, "no identity: the certificate and router policy a service "
+                                                         "connects with (e.g. record, or rig-01.daq)")
+        try:
+            validate_identity(spec.identity)
+        except ValueError as e:
+            raise TopologyError(topo.source_file, where, str(e)) from None
+        if spec.identity not in out:
+            out.append(spec.identity)
+    if ROUTER not in out:
+        out.append(ROUTER)
+    try:
+        rigs_of(out)
+    except ValueError as e:
+        raise TopologyError(topo.source_file, "services", str(e)) from None
+    return out
+
+
 # -- key expressions ----------------------------------------------------------------------------
 
 
@@ -144,43 +244,59 @@ def _rule(rule_id: str, messages: list[str], flow: str, key_exprs: list[str]) ->
     return {"id": rule_id, "messages": messages, "flows": [flow], "permission": "allow", "key_exprs": key_exprs}
 
 
-def access_control(grants: Mapping[str, Grant] = GRANTS, rig: str = ALL_RIGS) -> dict:
+def access_control(grants: Mapping[str, Grant] = GRANTS, rig: str = ALL_RIGS, rigs=None) -> dict:
     """The router's `access_control` section: default deny, the grants as allow rules, each identity a
-    subject by certificate common name and by usrpwd user (pure)."""
+    subject by certificate common name and by usrpwd user (pure).
+
+    Without `rigs`: one identity per role (IDENTITIES), its keys those of `rig` ('*': every rig on the
+    router; the committed single-rig files). With `rigs` (a fleet): each per-rig role (PER_RIG) has an
+    identity per listed rig, `<rig id>.<role>`, whose keys are that rig's only, and no identity of its
+    own for every rig; the other roles (the recorder, the view, the operator's tool) keep theirs, with
+    the keys of `rig`."""
     rules: list[dict] = []
     policies: list[dict] = []
     subjects: list[dict] = []
     announce = "announce"
     rules.append(_rule(announce, ["declare_subscriber", "declare_queryable", "query"], "egress", [f"{keys.ROOT}/**"]))
-    for ident, g in grants.items():
-        validate_identity(ident)
-        mine: list[str] = []
-
-        def add(suffix: str, messages: list[str], flow: str, key_exprs: list[str], *, ident=ident, mine=mine) -> None:
-            if key_exprs:
-                rid = f"{ident}-{suffix}"
-                rules.append(_rule(rid, messages, flow, key_exprs))
-                mine.append(rid)
-
-        put_keys = [topic_key(t, rig) for t in g.put] + [stats_key(s, rig) for s in g.services]
-        serve_keys = put_keys + [topic_key(t, rig) for t in g.answers]
-        sub_keys = [topic_key(t, rig) for t in g.subscribe]
-        ask_keys = sub_keys + [topic_key(t, rig) for t in g.asks] + serve_keys
-        add("put", ["put"], "ingress", put_keys)
-        add("serve", ["declare_queryable", "reply"], "ingress", serve_keys)
-        add("subscribe", ["declare_subscriber"], "ingress", sub_keys)
-        add("receive", ["put"], "egress", sub_keys)
-        add("ask", ["query"], "ingress", ask_keys)
-        add("answers", ["reply"], "egress", ask_keys)
-        add("token", ["liveliness_token"], "ingress", [token_key(s, rig) for s in g.services])
-        if g.watch_health:
-            every = [f"{_prefix(rig)}/health/*"]
-            add("watch", ["declare_liveliness_subscriber", "liveliness_query"], "ingress", every)
-            add("watch-tokens", ["liveliness_token"], "egress", every)
-        subjects += [{"id": f"{ident}-cert", "cert_common_names": [ident]}, {"id": f"{ident}-user", "usernames": [ident]}]
-        mine.insert(0, announce)
-        policies.append({"id": ident, "rules": mine, "subjects": [f"{ident}-cert", f"{ident}-user"]})
+    scoped = validate_rigs(rigs) if rigs is not None else None
+    for role, g in grants.items():
+        validate_identity(role)
+        if scoped is not None and role in PER_RIG:
+            for r in scoped:
+                _policy(rig_identity(role, r), g, r, announce, rules, subjects, policies)
+        else:
+            _policy(role, g, rig, announce, rules, subjects, policies)
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def _policy(ident: str, g: Grant, rig: str, announce: str, rules: list, subjects: list, policies: list) -> None:
+    """The rules, subjects and policy of one identity whose grant `g` names the keys of `rig`."""
+    mine: list[str] = []
+
+    def add(suffix: str, messages: list[str], flow: str, key_exprs: list[str]) -> None:
+        if key_exprs:
+            rid = f"{ident}-{suffix}"
+            rules.append(_rule(rid, messages, flow, key_exprs))
+            mine.append(rid)
+
+    put_keys = [topic_key(t, rig) for t in g.put] + [stats_key(s, rig) for s in g.services]
+    serve_keys = put_keys + [topic_key(t, rig) for t in g.answers]
+    sub_keys = [topic_key(t, rig) for t in g.subscribe]
+    ask_keys = sub_keys + [topic_key(t, rig) for t in g.asks] + serve_keys
+    add("put", ["put"], "ingress", put_keys)
+    add("serve", ["declare_queryable", "reply"], "ingress", serve_keys)
+    add("subscribe", ["declare_subscriber"], "ingress", sub_keys)
+    add("receive", ["put"], "egress", sub_keys)
+    add("ask", ["query"], "ingress", ask_keys)
+    add("answers", ["reply"], "egress", ask_keys)
+    add("token", ["liveliness_token"], "ingress", [token_key(s, rig) for s in g.services])
+    if g.watch_health:
+        every = [f"{_prefix(rig)}/health/*"]
+        add("watch", ["declare_liveliness_subscriber", "liveliness_query"], "ingress", every)
+        add("watch-tokens", ["liveliness_token"], "egress", every)
+    subjects += [{"id": f"{ident}-cert", "cert_common_names": [ident]}, {"id": f"{ident}-user", "usernames": [ident]}]
+    mine.insert(0, announce)
+    policies.append({"id": ident, "rules": mine, "subjects": [f"{ident}-cert", f"{ident}-user"]})
 
 
 def grants_table(grants: Mapping[str, Grant] = GRANTS, rig: str = "<rig>") -> str:
@@ -218,7 +334,7 @@ SCOUTING_OFF = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
 
 
 def router_config(*, tls: bool = True, listen: list[str] | None = None, certs: str = CERTS,
-                  grants: Mapping[str, Grant] = GRANTS, rig: str = ALL_RIGS) -> dict:
+                  grants: Mapping[str, Grant] = GRANTS, rig: str = ALL_RIGS, rigs=None) -> dict:
     """The router's config. TLS: mTLS on every link, identities by certificate CN, listening on every
     interface. Without TLS: tcp with usrpwd on loopback only (usrpwd authenticates but does not encrypt)."""
     if tls:
@@ -233,7 +349,7 @@ def router_config(*, tls: bool = True, listen: list[str] | None = None, certs: s
         transport = {"link": {"protocols": ["tcp"]}, "auth": {"usrpwd": {"dictionary_file": f"{certs}/passwords.txt"}}}
     return {"mode": "router", "listen": {"endpoints": listen}, "connect": {"endpoints": []},
             "scouting": SCOUTING_OFF, "adminspace": {"enabled": False}, "transport": transport,
-            "access_control": access_control(grants, rig)}
+            "access_control": access_control(grants, rig, rigs)}
 
 
 def client_config(identity: str, *, connect: list[str] | None = None, certs: str = f"../{CERTS}") -> dict:
@@ -269,8 +385,8 @@ def _dump(obj, indent: int = 0, width: int = 118) -> str:
     return "{\n" + ",\n".join(f"{inner}{json.dumps(k)}: {_dump(v, indent + 2, width)}" for k, v in obj.items()) + f",\n{pad}}}"
 
 
-def _json5(comment: str, obj: dict) -> str:
-    return HEADER + "".join(f"// {line}\n" for line in comment.splitlines()) + _dump(obj) + "\n"
+def _json5(comment: str, obj: dict, header: str = HEADER) -> str:
+    return header + "".join(f"// {line}\n" for line in comment.splitlines()) + _dump(obj) + "\n"
 
 
 TABLE_BEGIN = "<!-- acl-table: generated by `ambguard router generate`; do not edit -->"
@@ -300,6 +416,55 @@ def deploy_files(readme_text: str) -> dict[str, str]:
     return files
 
 
+def fleet_files(rigs, how: str) -> dict[str, str]:
+    """A fleet's router configs and every identity's TLS client config, path relative to the zenoh folder
+    they go to (the layout of deploy/zenoh: certificates in its certs/), for the rig ids `rigs` (pure).
+    `how` is the command that made them, for their header."""
+    rigs = validate_rigs(rigs)
+    header = (f"// Generated by `{how}` from the grant table in ambguard/router.py: do not edit;\n"
+              "// change the rig list and regenerate.\n")
+    listed = ", ".join(rigs)
+    files = {
+        "router.json5": _json5(
+            f"A fleet's router (rigs {listed}): `ambguard router run --zenoh-config router.json5`. mTLS on every link;\n"
+            "a client's identity is its certificate's common name: <rig id>.<role> for rig, daq, monitor and\n"
+            "relevitate (that rig's keys only), record, view and operator for every rig.\n"
+            f"Certificates: `ambguard certs certs --rigs {','.join(rigs)}` (paths below are relative to this file).",
+            router_config(tls=True, rigs=rigs), header),
+        "router-usrpwd.json5": _json5(
+            f"A fleet's router without TLS (rigs {listed}): tcp on loopback, identities by usrpwd user\n"
+            "(passwords.txt from `ambguard certs`). usrpwd authenticates but does not encrypt: loopback only.",
+            router_config(tls=False, rigs=rigs), header),
+    }
+    for ident in fleet_identities(rigs):
+        if ident == ROUTER:
+            continue
+        files[f"clients/{ident}.json5"] = _json5(
+            f"The `{ident}` identity as a TLS client of the fleet's router: `--zenoh-config clients/{ident}.json5`,\n"
+            "router address with --zenoh-cfg 'connect/endpoints:[\"tls/amb-router:7447\"]'.", client_config(ident), header)
+    return files
+
+
+def write_files(directory: str | Path, files: Mapping[str, str]) -> list[str]:
+    """Write every file of `files` (relative path -> text) under `directory` that differs; return those written."""
+    d = Path(directory)
+    written = []
+    for rel, text in files.items():
+        p = d / rel
+        if p.exists() and p.read_text(encoding="utf-8") == text:
+            continue
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text, encoding="utf-8")
+        written.append(rel)
+    return written
+
+
+def differing(directory: str | Path, files: Mapping[str, str]) -> list[str]:
+    d = Path(directory)
+    return [rel for rel, text in files.items()
+            if not (d / rel).exists() or (d / rel).read_text(encoding="utf-8") != text]
+
+
 def with_table(readme_text: str) -> str:
     """`readme_text` with the text between TABLE_BEGIN and TABLE_END replaced by the grants table."""
     start, end = readme_text.find(TABLE_BEGIN), readme_text.find(TABLE_END)
@@ -318,23 +483,40 @@ def _readme(deploy_dir: Path) -> str:
 
 def stale_files(deploy_dir: str | Path) -> list[str]:
     """Generated files under `deploy_dir` that differ from what the table generates (missing included)."""
-    d = Path(deploy_dir)
-    return [rel for rel, text in deploy_files(_readme(d)).items()
-            if not (d / rel).exists() or (d / rel).read_text(encoding="utf-8") != text]
+    return differing(deploy_dir, deploy_files(_readme(Path(deploy_dir))))
 
 
 def write_deploy(deploy_dir: str | Path) -> list[str]:
     """Write every generated file that differs; return those written."""
-    d = Path(deploy_dir)
-    written = []
-    for rel, text in deploy_files(_readme(d)).items():
-        p = d / rel
-        if p.exists() and p.read_text(encoding="utf-8") == text:
-            continue
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(text, encoding="utf-8")
-        written.append(rel)
-    return written
+    return write_files(deploy_dir, deploy_files(_readme(Path(deploy_dir))))
+
+
+def _generate_fleet(args: argparse.Namespace) -> int:
+    what = f"--rigs {args.rigs}" if args.rigs is not None else f"--topology {args.topology}"
+    if args.out is None:
+        print(f"ambguard router generate {what}: --out DIR is required (the fleet's zenoh folder; the committed "
+              "deploy/zenoh files are the single-rig ones)", file=sys.stderr)
+        return 2
+    try:
+        if args.rigs is not None:
+            rigs = parse_rigs(args.rigs)
+        else:
+            rigs = rigs_of(topology_identities(args.topology))
+            if not rigs:
+                raise ValueError(f"{args.topology} declares no per-rig identity (<rig id>.<role>); its router is the "
+                                 "single-rig one, deploy/zenoh/router.json5")
+        files = fleet_files(rigs, f"ambguard router generate --rigs {','.join(rigs)} -o DIR")
+        if args.check:
+            stale = differing(args.out, files)
+            for rel in stale:
+                print(f"ambguard router generate --check: {Path(args.out) / rel} differs", file=sys.stderr)
+            return 1 if stale else 0
+        for rel in write_files(args.out, files):
+            print(f"wrote {Path(args.out) / rel}")
+    except (OSError, ValueError) as e:
+        print(f"ambguard router generate: {e}", file=sys.stderr)
+        return 2
+    return 0
 
 
 # -- the running router ------------------------------------------------------------------------
@@ -368,9 +550,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_zenoh_args(run_p)
     gen = sub.add_parser("generate", help="write the deploy files from the grant table (or --check them)",
                          description="Regenerate deploy/zenoh/router*.json5, deploy/zenoh/clients/*.json5 and the ACL "
-                                     "table of deploy/README.md from ambguard/router.py's GRANTS.")
+                                     "table of deploy/README.md from ambguard/router.py's GRANTS; with --rigs or "
+                                     "--topology, a fleet's router configs and client configs in --out DIR.")
     gen.add_argument("--deploy", default="deploy", metavar="DIR", help="the deploy folder (default: deploy)")
     gen.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file differs")
+    which = gen.add_mutually_exclusive_group()
+    which.add_argument("--rigs", metavar="RIG,RIG", default=None,
+                       help="a fleet's rig ids: rig, daq, monitor and relevitate get an identity per rig "
+                            "(<rig id>.<role>) with that rig's keys only")
+    which.add_argument("--topology", metavar="FILE", default=None,
+                       help="a fleet's rig ids from the per-rig identities its services declare")
+    gen.add_argument("-o", "--out", metavar="DIR", default=None,
+                     help="with --rigs/--topology: the zenoh folder to write (router.json5, router-usrpwd.json5, "
+                          "clients/; certificates go to its certs/)")
     sub.add_parser("table", help="print the ACL table (markdown)")
 
 
@@ -378,6 +570,8 @@ def run(args: argparse.Namespace) -> int:
     if args.router_command == "table":
         print(grants_table(), end="")
         return 0
+    if args.router_command == "generate" and (args.rigs is not None or args.topology is not None):
+        return _generate_fleet(args)
     if args.router_command == "generate":
         try:
             if args.check:

@@ -24,6 +24,7 @@ Readiness, all of what a stanza asks for, each observed on the bus:
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -455,10 +456,14 @@ class Launch:
 
     def __init__(self, topology: Topology, *, out: str | Path, rig: str | Path | None = None, port: int | None = None,
                  variables: Mapping[str, object] | None = None, log_dir: str | Path | None = None,
-                 report: Callable[[str], None] | None = None):
+                 report: Callable[[str], None] | None = None, router_config: Mapping | None = None):
+        """`router_config`: the launcher's own session's Zenoh config, a router listening on `port` (e.g.
+        ambguard.router.router_config: access control, identities by usrpwd user), instead of the open
+        router on loopback; the topology's bus arguments then say how each service authenticates."""
         from bus.session import free_port
 
         self.topology = topology
+        self.router_config = router_config
         self.out = Path(out)
         self.rig_path = str(rig) if rig is not None else packaged_rig_path()
         self.rig = load_rig(self.rig_path)
@@ -494,8 +499,11 @@ class Launch:
 
         self.out.mkdir(parents=True, exist_ok=True)
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        conf = loopback_config(self.port)
-        conf.insert_json5("mode", '"router"')  # see Bus: the services are its clients
+        if self.router_config is not None:
+            conf = zenoh.Config.from_json5(json.dumps(self.router_config))
+        else:
+            conf = loopback_config(self.port)
+            conf.insert_json5("mode", '"router"')  # see Bus: the services are its clients
         # Its egress queue per client holds 16 batches instead of 2 (about 1 MB, a quarter second of the
         # demo's raw and truth at pace 4): a sink that stalls for tens of milliseconds as it starts writing
         # (the recorder opening its file) would otherwise lose blocks to the DROP policy at this hop.

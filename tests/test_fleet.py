@@ -17,7 +17,7 @@ import zenoh
 from helpers import Inbox, wait_for
 
 from ambguard import fleet
-from ambguard.topology import parse_topology
+from ambguard.topology import DEFAULT_SERVICE_ARGS, parse_topology
 from bus import ambguard_pb2 as pb
 from bus import keys
 from bus.service import Service, config_key
@@ -63,8 +63,22 @@ def test_the_fleet_topology_starts_the_recorder_then_each_rig_chain_then_the_vie
             assert topo.services[name].rig_id == rid
             assert "${rigs}/" + f"{rid}.yaml" in topo.services[name].args
         assert topo.services[f"rig-{i:02d}"].ready.token == "sim_rig"
-    assert {s.identity for s in topo.services.values()} == {"record", "daq", "monitor", "rig", "view"}
+    # one rig's services connect as that rig's identity (ambguard/router.py), the recorder and the view as every rig's
+    assert {n: s.identity for n, s in topo.services.items()} == {
+        "record": "record", "view": "view",
+        **{f"{k}-0{i}": f"rig-0{i}.{k}" for i in (1, 2, 3) for k in ("daq", "monitor", "rig")}}
+    assert topo.bus.service_args == DEFAULT_SERVICE_ARGS  # the launcher's open router: no authentication
     assert "view" not in parse_topology(fleet.fleet_topology_text(2, "/rigs", view=False), "f.yaml").services
+
+
+def test_a_fleet_behind_the_acl_router_connects_each_service_as_its_identity():
+    topo = parse_topology(fleet.fleet_topology_text(2, "/rigs", certs_dir="/fleet/certs"), "fleet.yaml")
+    assert topo.variables["certs"] == "/fleet/certs"
+    for name, s in topo.services.items():
+        i = s.args.index("--zenoh-config")
+        assert s.args[i + 1] == f"${{certs}}/{s.identity}-usrpwd.json5", name
+    args = topo.bus.service_args
+    assert 'connect/endpoints:["tcp/127.0.0.1:${port}"]' in args and 'mode:"client"' not in args  # the file says client
 
 
 def test_write_fleet_writes_rig_files_the_topology_finds(tmp_path):
@@ -233,10 +247,13 @@ def test_a_rig_list_refuses_a_rig_twice():
 # -- a fleet, launched and measured ----------------------------------------------------------------------------
 
 
-def test_a_fleet_of_two_rigs_runs_through_one_router_and_is_measured(tmp_path):
+def test_a_fleet_of_two_rigs_runs_through_one_acl_router_and_is_measured(tmp_path):
+    """Through the fleet's ACL router (`fleet soak --acl`): each rig's rig, daq and monitor as that rig's
+    identity, the recorder as every rig's; nothing lost, every rig's data recorded."""
     lines: list[str] = []
-    res = fleet.soak_once(2, 0.25, tmp_path, view=False, report=lines.append)
+    res = fleet.soak_once(2, 0.25, tmp_path, view=False, acl=True, report=lines.append)
     assert res.ok, (res.problem, lines)
+    assert (tmp_path / "rigs-02" / "certs" / "rig-02.daq-usrpwd.json5").exists()
     ids = ["rig-01", "rig-02"]
     assert set(res.lost) == set(ids) == set(res.lost_at_start)
     assert all(res.lost_detail[r]["blocks_published"] > 0 for r in ids)

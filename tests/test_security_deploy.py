@@ -127,6 +127,84 @@ def test_acl_keys_are_per_rig_when_asked():
         acl.access_control(rig="a/b")
 
 
+def test_per_rig_identities_name_their_rig_and_role():
+    assert acl.rig_identity("daq", "rig-01") == "rig-01.daq"
+    assert acl.split_identity("rig-01.daq") == ("daq", "rig-01")
+    assert acl.split_identity("hall.b.rig") == ("rig", "hall.b")  # a rig id with a dot: the role follows the last
+    assert acl.split_identity("record") == ("record", None)
+    for bad in ("rig-01.record", "rig-01.", ".daq", "rig/01.daq", "rig-01.daq.x"):
+        with pytest.raises(ValueError, match="unknown identity"):
+            acl.validate_identity(bad)
+    with pytest.raises(ValueError, match="no identity per rig"):
+        acl.rig_identity("view", "rig-01")
+    with pytest.raises(ValueError, match="listed twice"):
+        acl.fleet_identities(["a", "a"])
+    assert acl.parse_rigs("rig-01, rig-02") == ["rig-01", "rig-02"]
+    with pytest.raises(ValueError, match="'daq' is for every rig"):
+        acl.rigs_of(["rig-01.daq", "daq"])
+
+
+def test_a_fleets_acl_gives_each_per_rig_identity_its_rigs_keys_only():
+    """Every key of a per-rig identity's rules is below its rig's prefix; the fleet-wide identities keep
+    `ambguard/*/`; the every-rig per-rig roles have no policy at all; the single-rig ACL is unchanged."""
+    rigs = ["rig-01", "rig-02"]
+    ac = acl.access_control(rigs=rigs)
+    rules = {r["id"]: r for r in ac["rules"]}
+    policies = {p["id"]: p for p in ac["policies"]}
+    assert set(policies) == set(acl.fleet_identities(rigs))
+    for ident, p in policies.items():
+        role, rig = acl.split_identity(ident)
+        subjects = {s["id"]: s for s in ac["subjects"]}
+        assert [subjects[s].get("cert_common_names", subjects[s].get("usernames")) for s in p["subjects"]] == [[ident]] * 2
+        for rid in p["rules"][1:]:  # after the shared `announce`
+            for k in rules[rid]["key_exprs"]:
+                want = f"ambguard/{rig}/" if role in acl.PER_RIG else "ambguard/*/"
+                assert k.startswith(want), (ident, rid, k)
+    assert "rig-01.daq" in policies and "daq" not in policies and "record" in policies
+    assert rules["rig-02.rig-put"]["key_exprs"][0] == keys.raw("rig-02")
+    assert acl.access_control() == acl.access_control(rigs=None)  # the committed files' ACL
+
+
+def test_generate_for_a_fleet_writes_its_configs_in_out_and_checks_them(tmp_path, capsys):
+    out = tmp_path / "zenoh"
+    assert main(["router", "generate", "--rigs", "rig-01,rig-02"]) == 2
+    assert "--out DIR is required" in capsys.readouterr().err
+    assert main(["router", "generate", "--rigs", "rig-01,rig-01", "-o", str(out)]) == 2
+    assert "'rig-01' is listed twice" in capsys.readouterr().err
+    assert main(["router", "generate", "--rigs", "rig-01,rig-02", "-o", str(out)]) == 0
+    assert main(["router", "generate", "--rigs", "rig-01,rig-02", "-o", str(out), "--check"]) == 0
+    assert sorted(p.name for p in (out / "clients").iterdir()) == sorted(
+        f"{i}.json5" for i in acl.fleet_identities(["rig-01", "rig-02"]) if i != acl.ROUTER)
+    conf = make_config(str(out / "clients" / "rig-02.monitor.json5"))
+    assert json.loads(conf.get_json("transport/link/tls/connect_certificate")) == str(out / "certs" / "rig-02.monitor.pem")
+    router = make_config(str(out / "router.json5"))
+    assert "rig-02.monitor" in [p["id"] for p in json.loads(router.get_json("access_control/policies"))]
+    assert main(["router", "generate", "--rigs", "rig-01", "-o", str(out), "--check"]) == 1  # another fleet
+
+
+def test_certs_for_a_fleet_from_a_list_or_a_topology(tmp_path, capsys):
+    from ambguard import fleet
+
+    assert main(["certs", str(tmp_path / "a"), "--rigs", "rig-01,rig-02"]) == 0
+    names = {p.name.removesuffix(".pem") for p in (tmp_path / "a").glob("*.pem") if not p.name.endswith("-key.pem")}
+    assert names == {"ca", *acl.fleet_identities(["rig-01", "rig-02"])}
+    cert = _cert(tmp_path / "a" / "rig-02.daq.pem")
+    assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "rig-02.daq"
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert san.get_values_for_type(x509.DNSName) == ["rig-02.daq"]  # a valid DNS name: the dot form
+    users = [line.split(":")[0] for line in (tmp_path / "a" / "passwords.txt").read_text().splitlines()]
+    assert "rig-01.rig" in users and "rig" not in users
+    topo = fleet.write_fleet(2, tmp_path / "f", view=False)
+    assert main(["certs", str(tmp_path / "b"), "--topology", str(topo)]) == 0
+    names = {p.name.removesuffix(".pem") for p in (tmp_path / "b").glob("*.pem") if not p.name.endswith("-key.pem")}
+    assert names == {"ca", "record", "router", *(f"rig-0{i}.{r}" for i in (1, 2) for r in ("rig", "daq", "monitor"))}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("schema_version: 1\nname: x\nservices:\n  a: {command: daq, identity: rig-01.view}\n")
+    assert main(["certs", str(tmp_path / "c"), "--topology", str(bad)]) == 2
+    assert "services.a.identity" in capsys.readouterr().err and not (tmp_path / "c").exists()
+    assert main(["certs", str(tmp_path / "d"), "--rigs", "a/b"]) == 2
+
+
 def test_unknown_identities_and_topics_are_clear_errors():
     with pytest.raises(ValueError, match="unknown identity 'mallory'"):
         acl.validate_identity("mallory")
