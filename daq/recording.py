@@ -25,6 +25,7 @@ import stat
 import struct
 import threading
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib import metadata as _md
@@ -39,7 +40,7 @@ from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, ChunkIndex, Metadata, Schema
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import CRCValidationError
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
@@ -600,6 +601,52 @@ def _parse(op: int, content: bytes):
     return None  # index, statistics, header, data end, footer: nothing a reader of ours needs
 
 
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_U64 = struct.Struct("<Q").unpack_from
+_zstd = threading.local()
+
+
+def _open_chunk(chunk: Chunk) -> bytes:
+    """A chunk's records, decompressed and CRC-checked as mcap's breakup_chunk does (a compression it does
+    not name is taken as none), with one zstd context per thread."""
+    data = chunk.data
+    if chunk.compression == "zstd":
+        dec = getattr(_zstd, "d", None)
+        if dec is None:
+            import zstandard
+
+            dec = _zstd.d = zstandard.ZstdDecompressor()
+        data = dec.decompress(data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(data)
+    if chunk.uncompressed_crc != 0:
+        crc = zlib.crc32(data)
+        if crc != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+    return data
+
+
+def _chunk_records(chunk: Chunk) -> list:
+    """The records of a chunk (messages, schemas, channels; others passed over) as mcap's breakup_chunk
+    reads them, a message's header in one struct read (a third of breakup_chunk's time)."""
+    data = _open_chunk(chunk)
+    out, pos, n = [], 0, len(data)
+    while pos < n:
+        op = data[pos]
+        length = _U64(data, pos + 1)[0]
+        body = pos + 9
+        if op == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
+            out.append(McapMessage(channel_id=channel_id, log_time=log_time, data=data[body + 22:body + length],
+                                   publish_time=publish_time, sequence=sequence))
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+            out.append(_parse(op, data[body:body + length]))
+        pos = body + length
+    return out
+
+
 def stream_tolerant(path: str | Path, out: Salvage) -> Iterator[McapMessage]:
     """Yield the message records in file order, chunk by chunk (CRCs checked), filling `out` with
     schemas, channels, metadata and attachments as they come. A damaged chunk (bad CRC, torn
@@ -632,7 +679,7 @@ def stream_tolerant(path: str | Path, out: Salvage) -> Iterator[McapMessage]:
             content = fh.read(n)
             try:
                 rec = _parse(op, content)
-                records = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else [rec]
+                records = _chunk_records(rec) if isinstance(rec, Chunk) else [rec]
             except Exception as e:  # CRC, zstd, struct or UTF-8 errors: this record is damage
                 out.skipped.append({"offset": pos, "bytes": 9 + n,
                                     "reason": f"{'chunk' if op == Opcode.CHUNK else f'record 0x{op:02x}'}: "
