@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
                 _wait_drained(launch)
             finally:
                 live.close()
-            print("[demo] the rig's run is over; stopping the services (reverse start order)", flush=True)
+            print("[demo] the rig's run is over; stopping the services (each after those that start after it)", flush=True)
             wall["run"] = time.monotonic()
         wall["stopped"] = time.monotonic()
         failed = launch.failed

@@ -1,6 +1,6 @@
 """Topology files (the services of a run in one YAML file, validated) and the launcher that starts them in
 dependency order on one loopback Zenoh endpoint (its own router session; the services connect as clients),
-waits for each to be ready on the bus, and stops them.
+side by side where nothing orders them, waits for each to be ready on the bus, and stops them.
 
 A topology names each service's `ambguard` subcommand and arguments, what it must show on the bus before
 it counts as ready, the services it starts after, and (for the service units of a deployment) its restart
@@ -13,12 +13,13 @@ Top-level keys starting with `x-` are ignored: a place for YAML anchors that sta
         run.wait_exit("rig", timeout_s=120)                  # every service ready on the bus by here
     run.returncodes                                          # stopped in reverse order on exit
 
-Readiness, all of what a stanza asks for, each observed on the bus:
-- token: the service's liveliness token `ambguard/<rig_id>/health/<token>` is present (always checked);
-- health / health_counters: a Health message from it in state RUNNING (carrying these counters);
-- subscriber: a subscriber matches the topic's key (Zenoh matching status of a publisher the launcher
-  declares). Zenoh cannot say whose subscriber it is, so the key must have none before the service starts:
-  the launcher refuses a readiness it cannot tell apart from an earlier service's;
+Readiness, each observed on the bus:
+- always: the service's liveliness token `ambguard/<rig_id>/health/<token>` is present, and its Health on
+  `ambguard/<rig_id>/health/<token>/stats` says RUNNING. A service says RUNNING only once everything it
+  subscribes and publishes is declared (bus.service.Service.ready), and that Health follows those
+  declarations on the same session, so the router has the routes when the launcher sees it: unlike the
+  matching status of a subscription, no other service can fake it, and services start side by side;
+- health_counters: that Health carries these counters;
 - publishes: a message on the topic's key whose header names the service (the token) as producer.
 """
 
@@ -88,10 +89,8 @@ class Ready(BaseModel):
     """What the service shows on the bus before it counts as ready (every listed condition must hold)."""
 
     model_config = _STRICT
-    token: str | None = None              # bus service name of its liveliness token; default: the stanza name
-    health: bool = False                  # a Health message in state RUNNING
-    health_counters: list[str] = []       # ... carrying these counters (implies health)
-    subscriber: str | None = None         # registry topic a subscriber of the service matches
+    token: str | None = None              # bus service name of its liveliness token and Health; default: the stanza name
+    health_counters: list[str] = []       # its RUNNING Health carries these counters
     publishes: str | None = None          # registry topic the service publishes on (header.producer = token)
     timeout_s: PositiveSeconds = 60.0
 
@@ -314,10 +313,9 @@ def _check(topo: Topology, file: str) -> None:
         other = tokens.setdefault((svc.rig_id or "${rig_id}", token), name)
         if other != name:
             raise err(f"{at}.ready.token", f"token {token!r} is also {other}'s: readiness could not tell them apart")
-        for what in ("subscriber", "publishes"):
-            topic = getattr(svc.ready, what)
-            if topic is not None and topic not in registry.TOPICS:
-                raise err(f"{at}.ready.{what}", f"unknown topic {topic!r} (topics: {', '.join(topics)})")
+        topic = svc.ready.publishes
+        if topic is not None and topic not in registry.TOPICS:
+            raise err(f"{at}.ready.publishes", f"unknown topic {topic!r} (topics: {', '.join(topics)})")
         for i, c in enumerate(svc.ready.health_counters):
             if not c:
                 raise err(f"{at}.ready.health_counters[{i}]", "empty counter name")
@@ -432,7 +430,10 @@ class Running:
     token: str
     log_path: Path
     proc: subprocess.Popen
+    started_s: float = 0.0                # time.monotonic() when it was started
     ready_after_s: float | None = None
+    signalled_s: float | None = None      # ... when it was sent its stop signal (or found gone)
+    exited_s: float | None = None         # ... when its exit was seen
 
 
 @dataclass
@@ -452,7 +453,7 @@ class _BusState:
 
 
 class Launch:
-    """Start a topology's services (context manager: stopped on exit, in reverse start order)."""
+    """Start a topology's services (context manager: stopped on exit, in reverse dependency order)."""
 
     def __init__(self, topology: Topology, *, out: str | Path, rig: str | Path | None = None, port: int | None = None,
                  variables: Mapping[str, object] | None = None, log_dir: str | Path | None = None,
@@ -516,13 +517,38 @@ class Launch:
             live = self.session.liveliness()
             self._subs.append(live.declare_subscriber(f"{keys.ROOT}/*/health/*", self._on_token, history=True))
             self._subs.append(self.session.declare_subscriber(f"{keys.ROOT}/*/health/*/stats", self._on_health))
-            for name in self.topology.order():
-                self._start_one(name)
+            self._start_all()
         except BaseException:
             self.stop()
             raise
 
-    def _start_one(self, name: str) -> None:
+    def _start_all(self) -> None:
+        """Every service as soon as the services it starts after are ready: those free to start go
+        side by side (their readiness is each one's own Health, which no sibling can fake)."""
+        waiting: dict[str, tuple[Running, list[_Probe]]] = {}
+        ready: set[str] = set()
+        left = self.topology.order()
+        try:
+            while left or waiting:
+                for name in [n for n in left if all(d in ready for d in self.topology.services[n].after)]:
+                    left.remove(name)
+                    waiting[name] = self._launch(name)
+                for name, (run, probes) in list(waiting.items()):
+                    if self._is_ready(run, probes):
+                        del waiting[name]
+                        for p in probes:
+                            p.close()
+                        ready.add(name)
+                        self.report(f"{name} ready after {run.ready_after_s:.1f} s (log {run.log_path})")
+                if waiting:
+                    with self._bus.changed:  # woken by the bus callbacks; exits and timeouts are polled
+                        self._bus.changed.wait(0.02)
+        finally:
+            for _run, probes in waiting.values():
+                for p in probes:
+                    p.close()
+
+    def _launch(self, name: str) -> tuple[Running, list[_Probe]]:
         spec = self.topology.services[name]
         sub = lambda s: substitute(s, self.values)  # noqa: E731
         rig_id = sub(spec.rig_id) if spec.rig_id is not None else self.rig.rig_id
@@ -543,14 +569,9 @@ class Launch:
             for p in probes:
                 p.close()
             raise LaunchError(name, f"could not be started: {e}", log_path) from None
-        run = Running(name, spec, argv, rig_id, token, log_path, proc)
+        run = Running(name, spec, argv, rig_id, token, log_path, proc, started_s=time.monotonic())
         self.services[name] = run
-        try:
-            self._wait_ready(run, probes)
-        finally:
-            for p in probes:
-                p.close()
-        self.report(f"{name} ready after {run.ready_after_s:.1f} s (log {log_path})")
+        return run, probes
 
     def _probes(self, name: str, spec: Service, rig_id: str, token: str) -> list[_Probe]:
         """Declared before the process starts, so nothing it does can be missed."""
@@ -561,25 +582,14 @@ class Launch:
         r = spec.ready
         probes = [_Probe(f"liveliness token {keys.health_token(rig_id, token)}",
                          lambda: (rig_id, token) in bus.tokens)]
-        if r.health or r.health_counters:
-            def healthy() -> bool:
-                h = bus.health.get((rig_id, token))
-                return (h is not None and h.state == pb.SERVICE_STATE_RUNNING
-                        and all(c in h.counters for c in r.health_counters))
-            what = "Health in state RUNNING" + (f" with counters {', '.join(r.health_counters)}"
-                                                 if r.health_counters else "")
-            probes.append(_Probe(f"{what} on {keys.health_stats(rig_id, token)}", healthy))
-        if r.subscriber is not None:
-            key = registry.TOPICS[r.subscriber].key(rig_id)
-            pub = self.session.declare_publisher(key)
-            if pub.matching_status.matching:
-                pub.undeclare()
-                for p in probes:
-                    p.close()
-                raise LaunchError(name, f"ready.subscriber {r.subscriber}: {key} already has a subscriber before "
-                                        f"{name} starts (an earlier service's), so readiness cannot be told; "
-                                        "choose a key only this service subscribes, or start it earlier")
-            probes.append(_Probe(f"a subscriber on {key}", lambda: pub.matching_status.matching, pub.undeclare))
+
+        def healthy() -> bool:
+            h = bus.health.get((rig_id, token))
+            return (h is not None and h.state == pb.SERVICE_STATE_RUNNING
+                    and all(c in h.counters for c in r.health_counters))
+        what = "its Health in state RUNNING (sent once all it subscribes and publishes is declared)" + (
+            f" with counters {', '.join(r.health_counters)}" if r.health_counters else "")
+        probes.append(_Probe(f"{what} on {keys.health_stats(rig_id, token)}", healthy))
         if r.publishes is not None:
             topic = registry.TOPICS[r.publishes]
             key = topic.key(rig_id)
@@ -601,23 +611,20 @@ class Launch:
             probes.append(_Probe(f"a {topic.msg_type.__name__} from {token} on {key}", seen.is_set, s.undeclare))
         return probes
 
-    def _wait_ready(self, run: Running, probes: list[_Probe]) -> None:
-        t0 = time.monotonic()
+    def _is_ready(self, run: Running, probes: list[_Probe]) -> bool:
+        pending = [p.what for p in probes if not p.ok()]
+        if not pending:
+            run.ready_after_s = time.monotonic() - run.started_s
+            return True
+        rc = run.proc.poll()
+        if rc is not None:
+            raise LaunchError(run.name, f"exited with status {rc} before it was ready (waiting for "
+                                        f"{'; '.join(pending)})", run.log_path)
         timeout_s = run.spec.ready.timeout_s
-        while True:
-            pending = [p.what for p in probes if not p.ok()]
-            if not pending:
-                run.ready_after_s = time.monotonic() - t0
-                return
-            rc = run.proc.poll()
-            if rc is not None:
-                raise LaunchError(run.name, f"exited with status {rc} before it was ready (waiting for "
-                                            f"{'; '.join(pending)})", run.log_path)
-            if time.monotonic() - t0 > timeout_s:
-                raise LaunchError(run.name, f"was not ready within {timeout_s:g} s (waiting for {'; '.join(pending)})",
-                                  run.log_path)
-            with self._bus.changed:  # woken by the bus callbacks; the matching status is polled
-                self._bus.changed.wait(0.02)
+        if time.monotonic() - run.started_s > timeout_s:
+            raise LaunchError(run.name, f"was not ready within {timeout_s:g} s (waiting for {'; '.join(pending)})",
+                              run.log_path)
+        return False
 
     # -- bus callbacks (Zenoh threads: keep them short) -----------------------------------------
     def _on_token(self, sample) -> None:
@@ -700,24 +707,34 @@ class Launch:
 
     # -- stop -----------------------------------------------------------------------------------
     def stop(self) -> dict[str, int]:
-        """Stop every service in reverse start order (its stop signal, SIGKILL after its stop timeout),
-        each waited for before the next, so what a downstream service has been sent arrives before it
-        stops; then close the launcher's session. Exit statuses by service; safe to call twice."""
-        for run in reversed(list(self.services.values())):
-            if run.name in self.returncodes:
-                continue
-            rc = run.proc.poll()
-            if rc is None:
-                run.proc.send_signal(getattr(signal, run.spec.stop_signal))
+        """Stop every service in reverse dependency order: a service gets its stop signal once every
+        service that starts after it has exited, so what a downstream service has been sent arrives before
+        it stops; services free to stop together are signalled together (SIGKILL after each one's stop
+        timeout). Then close the launcher's session. Exit statuses by service; safe to call twice."""
+        after = {n: set(self.topology.services[n].after) for n in self.services}
+        left = [n for n in reversed(self.topology.order()) if n in self.services and n not in self.returncodes]
+        while left:
+            batch = [n for n in left if not any(n in after[m] for m in left)]
+            deadlines = {}
+            for n in batch:
+                run = self.services[n]
+                if run.proc.poll() is None:
+                    run.proc.send_signal(getattr(signal, run.spec.stop_signal))
+                run.signalled_s = time.monotonic()
+                deadlines[n] = run.signalled_s + run.spec.stop_timeout_s
+            for n in batch:
+                run = self.services[n]
                 try:
-                    rc = run.proc.wait(run.spec.stop_timeout_s)
+                    rc = run.proc.wait(max(0.0, deadlines[n] - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     run.proc.kill()
                     rc = run.proc.wait()
                     self.killed.append(run.name)
                     self.report(f"{run.name} did not stop within {run.spec.stop_timeout_s:g} s of "
                                 f"{run.spec.stop_signal}: killed (log {run.log_path})")
-            self.returncodes[run.name] = rc
+                run.exited_s = time.monotonic()
+                self.returncodes[n] = rc
+                left.remove(n)
         for s in self._subs:
             try:
                 s.undeclare()

@@ -6,11 +6,17 @@ A node is a thin loop around a pure core; this class gives it the bus plumbing:
     with open_session() as session:
         svc = Service(session, rig_id, "monitor")
         svc.install_signal_handlers()          # main thread only
-        with svc:                              # token declared; health publishing
+        with svc:                              # token declared; Health publishing, state STARTING
             sub = svc.subscribe(keys.frames(rig_id), pb.FrameBlock, on_frame)
             pub = svc.publisher(keys.status(rig_id), pb.MonitorStatus)
+            svc.ready()                        # everything declared: state RUNNING, one Health at once
             svc.stop_event.wait()              # until SIGTERM/SIGINT or svc.request_stop()
         # on exit: subscribers drained and closed, final health sent, publishers and token dropped
+
+Readiness is the service's own word: its Health says STARTING until it calls `ready()`, once all it
+subscribes and publishes is declared. The Health that says RUNNING travels on the same session after
+those declarations, so whoever sees it (a launcher, a unit's watchdog) knows the router has the routes:
+something a subscription of another service cannot fake, so services may start side by side.
 
 Order of shutdown matters: inputs first (so nothing new arrives), then outputs (so what the
 handlers wrote is sent), then the token (so "alive" lasts as long as the service can publish).
@@ -20,8 +26,8 @@ Late joiners ask instead of waiting: every service answers a query on its Health
 (`LATEST_TOPICS`: the monitor's status) answers on its own key with its last message, and
 `Service.answer` serves a fixed payload (daq: the rig file and its calibration on
 `config_key(rig, "rig" | "calibration")`). Replies carry their encoding (bus.session.encoding_of);
-`ask()` collects them. Under systemd (`$NOTIFY_SOCKET`) the service sends READY=1 with its first
-Health, WATCHDOG=1 with every Health after it, and STOPPING=1 when it stops, so that a unit with
+`ask()` collects them. Under systemd (`$NOTIFY_SOCKET`) the service sends READY=1 with the Health of
+`ready()`, WATCHDOG=1 with every Health after it, and STOPPING=1 when it stops, so that a unit with
 `Type=notify` and `WatchdogSec=` (ambguard units) is restarted when its health loop stops.
 """
 
@@ -152,10 +158,12 @@ class Service:
         self.health_errors = 0
         self._rlog = RateLimitedLogger(log)
         self._lock = threading.Lock()
+        self._health_lock = threading.Lock()  # ready() and the health loop both publish: one sequence
         self._queryables: list = []
         self.queries_answered = 0
         self.notifier = notifier if notifier is not None else Notifier.from_env()
         self._ready_sent = False
+        self.is_ready = False
 
     # -- wiring ---------------------------------------------------------------------------------
     def publisher(self, key: str, msg_type: type[Message], *, latest: bool | None = None, **kw) -> Publisher:
@@ -236,11 +244,23 @@ class Service:
             log.warning("systemd watchdog %.1f s is less than two health periods (%.1f s): expect restarts", wd,
                         self.health_period_s)
         self._token = self.session.liveliness().declare_token(keys.health_token(self.rig_id, self.name))
-        self.state = pb.SERVICE_STATE_RUNNING
         self._health_thread = threading.Thread(target=self._health_loop, name=f"health:{self.name}",
                                                daemon=True)
         self._health_thread.start()
         log.info("%s started on rig %s", self.name, self.rig_id)
+
+    def ready(self) -> None:
+        """Everything the service subscribes and publishes is declared: state RUNNING (unless something
+        already made it DEGRADED), one Health at once and READY=1 to systemd. Idempotent."""
+        with self._lock:
+            if self.is_ready or self.stop_event.is_set():
+                return
+            self.is_ready = True
+            if self.state == pb.SERVICE_STATE_STARTING:
+                self.state = pb.SERVICE_STATE_RUNNING
+        if self.publish_health():
+            self._notify_alive()
+        log.info("%s ready on rig %s", self.name, self.rig_id)
 
     def request_stop(self, *_args) -> None:
         """Signal-safe: only sets the stop event; the owner's loop does the shutdown."""
@@ -296,7 +316,8 @@ class Service:
         if self._health_pub is None:
             return False
         try:
-            self._health_pub.put(self.health_msg())
+            with self._health_lock:
+                self._health_pub.put(self.health_msg())
             return True
         except zenoh.ZError as e:  # session closing under us: nothing left to tell
             log.debug("health not sent: %s", e)
@@ -313,8 +334,11 @@ class Service:
                 self._notify_alive()
 
     def _notify_alive(self) -> None:
-        """READY=1 with the first Health (the service's subscribers and publishers are declared by then),
-        WATCHDOG=1 with each one: a health loop that stops gets the unit restarted by its watchdog."""
+        """READY=1 with the Health of `ready()` (the service's subscribers and publishers are declared),
+        WATCHDOG=1 with each one after: a health loop that stops gets the unit restarted by its watchdog.
+        Nothing before ready: a unit that never gets ready is stopped by its start timeout."""
+        if not self.is_ready:
+            return
         state = pb.ServiceState.Name(self.state).removeprefix("SERVICE_STATE_").lower()
         status = f"STATUS={self.name} {state}" + (f": {self.health_message}" if self.health_message else "")
         if not self._ready_sent:

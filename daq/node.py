@@ -311,6 +311,7 @@ def run(args: argparse.Namespace) -> int:
             source.on_truth = node.on_truth
         with svc:
             print(f"daq: {source.name} source -> {keys.frames(rig_id)}", flush=True)
+            svc.ready()
             if source.finite:
                 node.wait_for_subscribers(args.wait_subscribers_s)
             emit = node.on_block if isinstance(source, BusIntake) else node.on_raw

@@ -282,6 +282,7 @@ class RigRecording:
     def start(self) -> None:
         self.svc.start()
         self.rec.start()
+        self.svc.ready()
         print(f"recording {self.rig_id} into {self.writer.run_dir}", flush=True)
 
     def stop(self) -> None:

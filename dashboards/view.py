@@ -290,6 +290,7 @@ def run(args: argparse.Namespace) -> int:
                         for key, mt in subscriptions(rig_id)]
                 for n in notes:
                     print(f"view {rig_id}: {n}", flush=True)
+                svc.ready()
                 deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
                 while not svc.stop_event.wait(min(args.flush_s, 0.05)):
                     for sub in subs:

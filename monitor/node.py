@@ -323,6 +323,7 @@ def run(args: argparse.Namespace) -> int:
             node = MonitorNode(svc, core, status_hz=args.status_hz, stale_s=stale_s, capture=capture,
                                incidents=writer)
             print(f"monitor: {keys.frames(rig_id)} -> {keys.status(rig_id)}, {keys.events(rig_id)}", flush=True)
+            svc.ready()
             serve(svc, node, args.duration_s)
         node.finish()
         if writer is not None:

@@ -537,6 +537,7 @@ def run(args: argparse.Namespace) -> int:
                                   run_token=f"{os.getpid():x}{time.time_ns() // 1_000_000 % 0xFFFFFF:x}")
             print(f"relevitate: {keys.status(rig_id)}, {keys.events(rig_id)}, {keys.frames(rig_id)} -> "
                   f"{keys.cmd_controller(rig_id)}; mode {s.mode}, methods {','.join(s.methods)}", flush=True)
+            svc.ready()
             deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
             while not svc.stop_event.is_set():
                 if deadline is not None and time.monotonic() >= deadline:

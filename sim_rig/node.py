@@ -472,6 +472,7 @@ def serve(svc: Service, sim, book: CommandBook, port: ControllerPort, rig_id: st
     lossless = not math.isfinite(pace)
     raw_pub = svc.publisher(keys.raw(rig_id), pb.RawBlock, drop_when_congested=not lossless)
     truth_pub = svc.publisher(keys.truth(rig_id), pb.TruthBlock, drop_when_congested=not lossless)
+    svc.ready()  # the command port (subscribed before serve) and both outputs are declared
     # Simulation time starts with the first block, so waiting here loses nothing of the run, and a
     # recorder or daq sees it from sequence 1 instead of after its routes were set up.
     deadline = time.monotonic() + wait_subscribers_s

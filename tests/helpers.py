@@ -109,3 +109,37 @@ class Truth:
     def now_s(self) -> float:
         with self.lock:
             return float(self.t[-1][-1]) if self.t else 0.0
+
+
+# The whole chain on the launcher's loopback router, as the fault and fuzz tests run it: the sinks side by
+# side, then daq, then the rig for 600 s at 28 Hz in real time (inside the bi-stable band, paper §2.3).
+_CHAIN_STANZAS = {
+    "record": """  record:
+    command: record
+    args: [--rig, "${rig}", -o, "${out}/recordings", --flush-s, "0.2"]
+    stop_timeout_s: 40""",
+    "view": """  view:
+    command: view
+    args: [--rig, "${rig}", --save, "${out}/view.rrd", --decimate, "10"]""",
+    "monitor": """  monitor:
+    command: monitor
+    args: [--rig, "${rig}", --no-incidents]""",
+    "relevitate": """  relevitate:
+    command: relevitate
+    args: [--rig, "${rig}"]""",
+}
+
+
+def chain_topology(name: str, sinks: tuple[str, ...]) -> str:
+    """Topology text: `sinks` (of record, view, monitor, relevitate), then daq after them, then the rig."""
+    return "\n".join([f"schema_version: 1\nname: {name}\nservices:", *(_CHAIN_STANZAS[s] for s in sinks), f"""\
+  daq:
+    command: daq
+    args: [--rig, "${{rig}}"]
+    after: [{", ".join(sinks)}]
+  rig:
+    command: rig
+    args: [--rig, "${{rig}}", --speed-hz, "28", --duration-s, "600", --pace, "1"]
+    after: [daq]
+    ready: {{token: sim_rig, publishes: raw, timeout_s: 180}}
+"""])

@@ -78,7 +78,7 @@ def test_a_service_answers_for_its_last_health_and_says_when_it_has_none(session
         assert wait_for(lambda: answers.extend(ask(b, key, 1.0)) or answers, 10.0)
         assert answers[0].payload is None and answers[0].key == key
         assert answers[0].error == f"{key}: probe has published nothing on it yet"
-        assert svc.publish_health()
+        svc.ready()  # everything declared: its first Health, at once
         got = ask(b, key, 2.0)
         assert [x.key for x in got] == [key] and got[0].message_type is pb.Health
         h = codec.decode(pb.Health, got[0].payload, rig_id=RIG)
@@ -169,14 +169,17 @@ def test_ready_then_a_watchdog_ping_per_health_then_stopping(sessions, tmp_path,
     health: list = []
     sub = b.declare_subscriber(keys.health_stats(RIG, "probe"), lambda s: health.append(time.monotonic()))
     try:
-        with Service(a, RIG, "probe", health_period_s=0.05, notifier=Notifier(address)):
+        with Service(a, RIG, "probe", health_period_s=0.05, notifier=Notifier(address)) as svc:
+            # Not ready yet: Health says STARTING and systemd hears nothing (its start timeout decides).
+            assert wait_for(lambda: len(health) >= 3, 20.0) and ns.datagrams == []
+            svc.ready()
             assert ns.receive_until(lambda d: _count(d, "WATCHDOG=1") >= 3, 20.0), ns.datagrams
         assert ns.receive_until(lambda d: _count(d, "STOPPING=1") == 1, 5.0), ns.datagrams
     finally:
         sub.undeclare()
         ns.close()
     d = ns.datagrams
-    assert d[0].split("\n") == ["READY=1", "STATUS=probe running"]  # ready with the first Health sent
+    assert d[0].split("\n") == ["READY=1", "STATUS=probe running"]  # ready with the Health of ready()
     assert _count(d, "READY=1") == 1
     assert all(x.split("\n")[0] == "WATCHDOG=1" for x in d[1:-1])
     assert d[-1].split("\n")[0] == "STOPPING=1"

@@ -202,6 +202,7 @@ CHILD = textwrap.dedent("""
         svc = Service(s, "test-rig", "child", health_period_s=0.1)
         svc.install_signal_handlers()
         with svc:
+            svc.ready()
             print("ready", flush=True)
             svc.stop_event.wait(30)
         print("stopped", flush=True)

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import wait_for
+from helpers import chain_topology, wait_for
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -41,36 +41,7 @@ HEALTH_PERIOD_S = 1.0  # bus.registry.HEALTH_RATE_HZ
 START_S = 90.0   # a process started again: imports, session, token (seconds on a loaded machine)
 FLOW_S = 60.0    # until its output flows again (the monitor compiles on its first frame when uncached)
 
-TOPOLOGY = """
-schema_version: 1
-name: faults
-services:
-  record:
-    command: record
-    args: [--rig, "${rig}", -o, "${out}/recordings", --flush-s, "0.2"]
-    ready: {subscriber: truth}
-    stop_timeout_s: 40
-  monitor:
-    command: monitor
-    args: [--rig, "${rig}", --no-incidents]
-    after: [record]
-    ready: {health: true}
-  relevitate:
-    command: relevitate
-    args: [--rig, "${rig}"]
-    after: [monitor]
-    ready: {health: true}
-  daq:
-    command: daq
-    args: [--rig, "${rig}"]
-    after: [relevitate]
-    ready: {health_counters: [raw_received]}
-  rig:
-    command: rig
-    args: [--rig, "${rig}", --speed-hz, "28", --duration-s, "600", --pace, "1"]
-    after: [daq]
-    ready: {token: sim_rig, publishes: raw, timeout_s: 180}
-"""
+TOPOLOGY = chain_topology("faults", ("record", "monitor", "relevitate"))
 VICTIMS = ("record", "daq", "monitor", "relevitate", "rig")
 TOKENS = {"record": "record", "daq": "daq", "monitor": "monitor", "relevitate": "relevitate", "rig": "sim_rig"}
 

@@ -22,7 +22,7 @@ import time
 
 import hypothesis
 import pytest
-from helpers import wait_for
+from helpers import chain_topology, wait_for
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -42,41 +42,7 @@ BATCH = 40           # payloads per hypothesis example, at most
 EXAMPLES = 20        # examples per round
 HEALTH_WAIT_S = 5.0  # a service's next Health (1 Hz, bus.registry) on a loaded machine
 
-TOPOLOGY = """
-schema_version: 1
-name: fuzz
-services:
-  record:
-    command: record
-    args: [--rig, "${rig}", -o, "${out}/recordings", --flush-s, "0.2"]
-    ready: {subscriber: raw}
-    stop_timeout_s: 40
-  view:
-    command: view
-    args: [--rig, "${rig}", --save, "${out}/view.rrd", --decimate, "10"]
-    after: [record]
-    ready: {health: true}
-  monitor:
-    command: monitor
-    args: [--rig, "${rig}", --no-incidents]
-    after: [view]
-    ready: {health: true}
-  relevitate:
-    command: relevitate
-    args: [--rig, "${rig}"]
-    after: [monitor]
-    ready: {health: true}
-  daq:
-    command: daq
-    args: [--rig, "${rig}"]
-    after: [relevitate]
-    ready: {health_counters: [raw_received]}
-  rig:
-    command: rig
-    args: [--rig, "${rig}", --speed-hz, "28", --duration-s, "600", --pace, "1"]
-    after: [daq]
-    ready: {token: sim_rig, publishes: raw, timeout_s: 180}
-"""
+TOPOLOGY = chain_topology("fuzz", ("record", "view", "monitor", "relevitate"))
 # Running identities and the bus service name each runs under; the Health counter each rejects into.
 SERVICE_OF = {"rig": "sim_rig", "daq": "daq", "record": "record", "monitor": "monitor", "relevitate": "relevitate",
               "view": "view"}

@@ -48,20 +48,13 @@ services:
   monitor:
     command: monitor
     args: [--rig, "${rig}", --no-incidents]
-    ready:
-      subscriber: frames
   relevitate:
     command: relevitate
     args: [--rig, "${rig}", --method, occ]
-    after: [monitor]
-    ready:
-      subscriber: status
   daq:
     command: daq
     args: [--rig, "${rig}"]
-    after: [relevitate]
-    ready:
-      health_counters: [raw_received]
+    after: [monitor, relevitate]
   rig:
     command: rig
     args: [--rig, "${rig}", --speed-hz, "${speed_hz}", --duration-s, "60", --pace, "1"]

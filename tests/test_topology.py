@@ -22,6 +22,7 @@ from ambguard.topology import (
     start_order,
     substitute,
 )
+from bus import ambguard_pb2 as pb
 from bus import keys
 from bus.session import make_config
 from rigconfig import ConfigError, load_rig
@@ -40,7 +41,7 @@ services:
     command: record
     args: [-o, "${out}/recordings"]
     ready:
-      subscriber: truth
+      timeout_s: 60
   daq:
     command: daq
     after: [record]
@@ -71,22 +72,23 @@ def test_the_json_schema_lists_the_stanza_keys():
 
 @pytest.mark.parametrize(("old", "new", "key", "words"), [
     ("name: small", "name: small\nservces: {}", "servces", "unknown key (allowed: schema_version, name,"),
-    ("      subscriber: truth", "      subscriber: truth\n      tokn: x", "services.record.ready.tokn", "unknown key"),
+    ("      timeout_s: 60", "      timeout_s: 60\n      tokn: x", "services.record.ready.tokn", "unknown key"),
     ("    after: [record]", "    after: [recorder]", "services.daq.after[0]", "unknown service 'recorder'"),
     ("    after: [record]", "    after: [daq]", "services.daq.after[0]", "cannot start after itself"),
-    ("      subscriber: truth", "      subscriber: truth\n    after: [daq]", "services.record.after",
+    ("      timeout_s: 60", "      timeout_s: 60\n    after: [daq]", "services.record.after",
      "dependency cycle record -> daq -> record"),
     ("    command: daq", "    command: daqq", "services.daq.command", "unknown ambguard subcommand 'daqq'"),
     ('    args: [-o, "${out}/recordings"]', '    args: [-o, "${outdir}"]', "services.record.args[1]",
      "unknown variable ${outdir}"),
     ('    args: [-o, "${out}/recordings"]', "    args: [--flush-s, 0.5]", "services.record.args[1]",
      "valid string, got 0.5"),
-    ("      subscriber: truth", "      subscriber: truth\n    restart: no", "services.record.restart",
+    ("      timeout_s: 60", "      timeout_s: 60\n    restart: no", "services.record.restart",
      "write 'never'"),
-    ("      subscriber: truth", "      subscriber: fames", "services.record.ready.subscriber", "unknown topic 'fames'"),
-    ("      subscriber: truth", "      subscriber: truth\n    stop_timeout_s: 0", "services.record.stop_timeout_s",
+    ("      timeout_s: 60", "      publishes: fames", "services.record.ready.publishes", "unknown topic 'fames'"),
+    ("      timeout_s: 60", "      subscriber: truth", "services.record.ready.subscriber", "unknown key"),
+    ("      timeout_s: 60", "      timeout_s: 60\n    stop_timeout_s: 0", "services.record.stop_timeout_s",
      "greater than 0"),
-    ("      subscriber: truth", "      subscriber: truth\n    host: 'plant host'", "services.record.host",
+    ("      timeout_s: 60", "      timeout_s: 60\n    host: 'plant host'", "services.record.host",
      "not a host name"),
     ("  seed: 0", "  port: 7447", "variables.port", "set by the launcher"),
     ("  seed: 0", "  seed: [0]", "variables.seed", "expected a string or a number"),
@@ -199,7 +201,7 @@ def test_a_service_that_fails_to_start_is_named_with_its_log_tail_and_the_others
 
 
 def test_a_service_that_never_becomes_ready_times_out_by_name(tmp_path):
-    # daq never subscribes to the command key: the wait ends at its timeout, naming what was missing (8 s: a
+    # daq without a rig on the bus publishes no frames: the wait ends at its timeout, naming what was missing (8 s: a
     # loaded machine takes seconds to start the process and declare its token).
     topo = _parse("""\
         schema_version: 1
@@ -207,22 +209,27 @@ def test_a_service_that_never_becomes_ready_times_out_by_name(tmp_path):
         services:
           daq:
             command: daq
-            ready: {subscriber: cmd_controller, timeout_s: 8}
+            ready: {publishes: frames, timeout_s: 8}
         """)
     launch = Launch(topo, out=tmp_path)
     with pytest.raises(LaunchError) as ei:
         launch.start()
     msg = str(ei.value)
-    assert msg.startswith(f"service 'daq' was not ready within 8 s (waiting for a subscriber on "
-                          f"{keys.cmd_controller(RIG.rig_id)})"), msg
+    assert msg.startswith(f"service 'daq' was not ready within 8 s (waiting for a FrameBlock from daq on "
+                          f"{keys.frames(RIG.rig_id)})"), msg
     assert any("daq: bus source ->" in line for line in ei.value.tail), ei.value.tail
     assert launch.returncodes == {"daq": 0}
 
 
-def test_a_subscriber_readiness_an_earlier_service_already_satisfies_is_refused(tmp_path):
-    # The recorder subscribes to raw too: matching on raw could not tell daq's subscriber from it.
-    topo = _parse(BASE.replace("      health_counters: [raw_received]", "      subscriber: raw"))
+def test_services_that_nothing_orders_start_side_by_side_and_stop_together(tmp_path):
+    # record and daq (no `after`): the second is started before the first is ready, each is ready on its
+    # own Health (RUNNING only once it has declared its subscriptions), and both get their stop signal
+    # before either exits (a sequential stop would wait for one before signalling the other).
+    topo = _parse(BASE.replace("    after: [record]\n", ""))
     launch = Launch(topo, out=tmp_path)
-    with pytest.raises(LaunchError, match=r"'daq' ready.subscriber raw: .*/raw already has a subscriber before daq starts"):
-        launch.start()
-    assert launch.returncodes == {"record": 0} and not (tmp_path / "daq.log").exists()
+    with launch as run:
+        rec, daq = run.services["record"], run.services["daq"]
+        assert daq.started_s < rec.started_s + rec.ready_after_s
+        assert run.health("record").state == run.health("daq").state == pb.SERVICE_STATE_RUNNING
+    assert launch.returncodes == {"daq": 0, "record": 0} and not launch.killed
+    assert max(rec.signalled_s, daq.signalled_s) < min(rec.exited_s, daq.exited_s)

@@ -127,7 +127,8 @@ def test_demo_units_run_the_stanzas_with_the_plant_bus_arguments():
     rec = exec_words(value(unit_sections(files["ambguard-demo-record.service"]), "Service", "ExecStart"))
     assert rec[rec.index("-o") + 1] == "%S/ambguard/record/recordings"  # ${out}: the unit's own state folder
     daq = unit_sections(files["ambguard-demo-daq.service"])
-    assert value(daq, "Unit", "After").split() == ["network-online.target", "ambguard-demo-view.service"]
+    assert value(daq, "Unit", "After").split() == ["network-online.target", "ambguard-demo-monitor.service",
+                                                    "ambguard-demo-record.service", "ambguard-demo-view.service"]
     rel = exec_words(value(unit_sections(files["ambguard-demo-relevitate.service"]), "Service", "ExecStart"))
     assert rel[rel.index("--method") + 1] == "occ"  # the topology's default method
     target = unit_sections(files["ambguard-demo.target"])

@@ -9,13 +9,15 @@
 # <service>.log each). Other variables are declared below with their defaults; `$$` is a literal `$`.
 #
 # A service is one stanza: `command` (an `ambguard` subcommand) and `args`; `after`, the stanzas that must
-# be ready first; `ready`, what it shows on the bus before it counts as ready (its liveliness token
-# always; `subscriber`/`publishes` a registry topic, `health_counters`); `stop_signal`, `stop_timeout_s`.
-# Services stop in reverse start order, so a sink starts first and stops last. `restart`, `host` and
-# `identity` are for the service units of a deployment (the launcher starts local services only).
+# be ready first; `ready`, what it shows on the bus before it counts as ready (always its liveliness token
+# and its Health saying RUNNING, which it sends once all it subscribes and publishes is declared; also
+# `health_counters`, or `publishes` a registry topic); `stop_signal`, `stop_timeout_s`. A service stops
+# once every service that starts after it has exited, so a sink starts first and stops last.
+# `restart`, `host` and `identity` are for the service units of a deployment (the launcher starts local
+# services only).
 #
-# Start order: monitor and relevitate first (each the first subscriber of its input, so readiness is seen
-# by matching), then the recorder and the view, then daq, then the rig, whose first block flows to all.
+# Start order: the four sinks side by side (monitor, relevitate, the recorder and the view), then daq,
+# then the rig, whose first block flows to all.
 schema_version: 1
 name: demo
 description: simulated rig -> daq -> monitor -> relevitate -> rig, recorded and viewed, on loopback Zenoh
@@ -39,51 +41,37 @@ services:
     command: monitor
     args: [--rig, "${rig}", --incident-dir, "${out}/incidents"]
     ready:
-      subscriber: frames    # declared after its kernel is compiled (loaded from numba's cache once compiled)
       timeout_s: 120        # a first run on a machine compiles the kernel: 10-26 s seen on a loaded host
     identity: monitor
 
   relevitate:
     command: relevitate
     args: [--rig, "${rig}", --mode, auto, --method, "${method}"]
-    after: [monitor]
-    ready:
-      subscriber: status    # the monitor's status: nobody else subscribes it yet
     identity: relevitate
 
   record:
     command: record
     args: [--rig, "${rig}", -o, "${out}/recordings"]
-    after: [relevitate]
-    ready:
-      subscriber: truth     # nobody else subscribes truth before it; declared with raw and frames
     stop_timeout_s: 40      # drains its queue and finishes the file (its writer join is bounded by 30 s)
     identity: record
 
   view:
     command: view
     args: [--rig, "${rig}", --save, "${out}/live.rrd"]   # headless: the Rerun dashboard as a file
-    after: [record]
-    ready:
-      health_counters: [flushes]    # its first Health comes after its subscriptions are declared
     stop_timeout_s: 30              # SIGTERM: drains, sends the last columns, closes the .rrd
     identity: view
 
   daq:
     command: daq
     args: [--rig, "${rig}"]
-    after: [view]
-    ready:
-      # Its raw subscriber cannot be told from the recorder's by matching; the bus source's counters
-      # appear in daq's Health once that subscriber exists.
-      health_counters: [raw_received]
+    after: [monitor, record, view]   # its frames reach every sink from the first one
     identity: daq
 
   rig:
     command: rig
     args: [--rig, "${rig}", --speed-hz, "${speed_hz}", --duration-s, "${duration_s}", --pace, "${pace}",
            --seed, "${seed}"]
-    after: [daq]
+    after: [daq, relevitate]   # its first block goes to daq and the recorder; its command port to relevitate
     ready:
       token: sim_rig        # the service name it declares on the bus
       publishes: raw        # its first block: the command port is subscribed before the first block

@@ -72,9 +72,6 @@ services:
     - --zenoh-cfg
     - transport/link/tls/connect_private_key:"/run/secrets/relevitate-key.pem"
     restart: 'no'
-    depends_on:
-      monitor:
-        condition: service_started
     user: ambguard
     read_only: true
     tmpfs:
@@ -128,9 +125,6 @@ services:
     - --zenoh-cfg
     - transport/link/tls/connect_private_key:"/run/secrets/record-key.pem"
     restart: 'no'
-    depends_on:
-      relevitate:
-        condition: service_started
     user: ambguard
     read_only: true
     tmpfs:
@@ -184,9 +178,6 @@ services:
     - --zenoh-cfg
     - transport/link/tls/connect_private_key:"/run/secrets/view-key.pem"
     restart: 'no'
-    depends_on:
-      record:
-        condition: service_started
     user: ambguard
     read_only: true
     tmpfs:
@@ -239,6 +230,10 @@ services:
     - transport/link/tls/connect_private_key:"/run/secrets/daq-key.pem"
     restart: 'no'
     depends_on:
+      monitor:
+        condition: service_started
+      record:
+        condition: service_started
       view:
         condition: service_started
     user: ambguard
@@ -302,6 +297,8 @@ services:
     restart: 'no'
     depends_on:
       daq:
+        condition: service_started
+      relevitate:
         condition: service_started
     user: ambguard
     read_only: true

@@ -58,8 +58,6 @@ services:
     after: [record]
     host: amb-daq
     identity: daq
-    ready:
-      health_counters: [raw_received]
 
   monitor:
     <<: *service
@@ -68,8 +66,6 @@ services:
     after: [daq]
     host: amb-mon
     identity: monitor
-    ready:
-      health: true
 
   relevitate:
     <<: *service
@@ -78,8 +74,6 @@ services:
     after: [monitor]
     host: amb-mon
     identity: relevitate
-    ready:
-      health: true
 
   view:
     command: view
