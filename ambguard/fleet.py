@@ -97,28 +97,26 @@ def fleet_topology_text(n: int, rigs_dir: str, *, pace: str = "1", speed_hz: flo
         "record": {"command": "record", "rig_id": ids[0],
                    "args": ["--rig", f"${{rigs}}/{ids[0]}.yaml", "--rig-id", ",".join(ids), "--rig-dir", "${rigs}",
                             "-o", "${out}/recordings"],
-                   # nobody else subscribes to truth before it does
-                   "ready": {"subscriber": "truth"}, "stop_timeout_s": 60, "identity": "record"},
+                   "stop_timeout_s": 60, "identity": "record"},
     }
     for i, rid in enumerate(ids, start=1):
         n2 = rid.removeprefix("rig-")
         rig_file = f"${{rigs}}/{rid}.yaml"
         services[f"daq-{n2}"] = {"command": "daq", "rig_id": rid, "args": ["--rig", rig_file], "after": ["record"],
-                                 "ready": {"token": "daq", "health_counters": ["raw_received"]}, "identity": "daq"}
+                                 "ready": {"token": "daq"}, "identity": "daq"}
         services[f"monitor-{n2}"] = {"command": "monitor", "rig_id": rid,
                                      "args": ["--rig", rig_file, "--incident-dir", f"${{out}}/incidents/{rid}"],
-                                     "after": [f"daq-{n2}"], "ready": {"token": "monitor", "health": True},
-                                     "identity": "monitor"}
+                                     "ready": {"token": "monitor"}, "identity": "monitor"}
         services[f"rig-{n2}"] = {"command": "rig", "rig_id": rid,
                                  "args": ["--rig", rig_file, "--pace", "${pace}", "--speed-hz", "${speed_hz}",
                                           "--seed", str(i), *more],
-                                 "after": [f"monitor-{n2}"],
+                                 "after": [f"daq-{n2}", f"monitor-{n2}"],
                                  "ready": {"token": "sim_rig", "publishes": "raw", "timeout_s": 300}, "identity": "rig"}
     if view:
         services["view"] = {"command": "view", "rig_id": ids[0],
                             "args": ["--rig", f"${{rigs}}/{ids[0]}.yaml", "--save", f"${{out}}/view-{ids[0]}.rrd",
                                      "--decimate", "10"],
-                            "after": [f"rig-{ids[0].removeprefix('rig-')}"], "ready": {"token": "view", "health": True},
+                            "after": [f"rig-{ids[0].removeprefix('rig-')}"], "ready": {"token": "view"},
                             "identity": "view"}
     for spec in services.values():  # the services of one rig connect as that rig's identity
         if spec["identity"] in PER_RIG:
