@@ -310,7 +310,9 @@ def grants_table(grants: Mapping[str, Grant] = GRANTS, rig: str = "<rig>") -> st
             if topics else ""
 
     lines = [f"Keys below `ambguard/{rig}/`. What a service may put it may also answer queries for (its last "
-             "message); what it may subscribe to it may also ask for. Query-only keys are marked *answers* / *asks*.", "",
+             "message); what it may subscribe to it may also ask for. Query-only keys are marked *answers* / *asks*. "
+             f"On a fleet's router (`ambguard router generate --rigs`) the roles marked *per rig* have an identity per "
+             f"rig, `{rig}{SCOPE_SEP}<role>`, with that rig's keys only, and none for every rig.", "",
              "| identity | role | may put | may subscribe | liveliness |",
              "|---|---|---|---|---|"]
     for ident, g in grants.items():
@@ -321,7 +323,8 @@ def grants_table(grants: Mapping[str, Grant] = GRANTS, rig: str = "<rig>") -> st
             live.append("declares " + ", ".join(f"`health/{s}`" for s in g.services))
         if g.watch_health:
             live.append("watches `health/*`")
-        lines.append(f"| `{ident}` | {g.purpose} | {puts} | {subs} | {'; '.join(live) or '—'} |")
+        name = f"`{ident}`<br>*per rig*: `{rig}{SCOPE_SEP}{ident}`" if ident in PER_RIG else f"`{ident}`"
+        lines.append(f"| {name} | {g.purpose} | {puts} | {subs} | {'; '.join(live) or '—'} |")
     return "\n".join(lines) + "\n"
 
 

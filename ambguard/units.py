@@ -117,16 +117,25 @@ def selected(topo: Topology, host: str | None) -> list[str]:
 
 
 def _identity(topo: Topology, name: str) -> str:
-    from ambguard.router import IDENTITIES, ROUTER
+    """The stanza's identity: one of the grant table's, or in a fleet `<rig id>.<role>` for a per-rig role
+    (its client config `<etc>/zenoh/clients/<identity>.json5` from `ambguard router generate --rigs`)."""
+    from ambguard.router import IDENTITIES, PER_RIG, ROUTER, split_identity
 
     spec = topo.services[name]
     want = ROUTER if spec.command == ROUTER_COMMAND else None
     ident = spec.identity
     known = ", ".join(i for i in IDENTITIES if (i == ROUTER) == (want == ROUTER))
+    if want is None:
+        known += f"; in a fleet <rig id>.<role> for {', '.join(PER_RIG)}"
     if ident is None:
         raise TopologyError(topo.source_file, f"services.{name}.identity",
                             f"a unit needs an identity, the client config and certificate it connects with (one of {known})")
-    if ident not in IDENTITIES or (ident == ROUTER) != (want == ROUTER):
+    try:
+        split_identity(ident)
+        known_ident = True
+    except ValueError:
+        known_ident = False
+    if not known_ident or (ident == ROUTER) != (want == ROUTER):
         raise TopologyError(topo.source_file, f"services.{name}.identity",
                             f"{ident!r} is not an identity of the router's grant table for a "
                             f"{'router' if want else 'client'} (identities: {known})")

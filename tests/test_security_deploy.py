@@ -42,7 +42,7 @@ def test_check_mode_names_a_stale_file_and_generate_repairs_it(tmp_path, capsys)
     assert "router.json5 differs" in capsys.readouterr().err
     assert main(["router", "generate", "--deploy", str(d)]) == 0 and acl.stale_files(d) == []
     text = (d / "README.md").read_text()
-    assert "old table" not in text and text.endswith(f"{acl.TABLE_END}\nafter\n") and "| `relevitate` |" in text
+    assert "old table" not in text and text.endswith(f"{acl.TABLE_END}\nafter\n") and "| `operator` |" in text
 
 
 def test_generate_refuses_a_folder_that_is_not_the_deploy_folder(tmp_path, capsys):
@@ -203,6 +203,22 @@ def test_certs_for_a_fleet_from_a_list_or_a_topology(tmp_path, capsys):
     assert main(["certs", str(tmp_path / "c"), "--topology", str(bad)]) == 2
     assert "services.a.identity" in capsys.readouterr().err and not (tmp_path / "c").exists()
     assert main(["certs", str(tmp_path / "d"), "--rigs", "a/b"]) == 2
+
+
+def test_a_fleets_units_connect_each_service_as_its_identity(tmp_path):
+    """`ambguard units` of a fleet's topology: each unit gets its identity's client config and key, the names
+    `ambguard router generate --rigs` and `ambguard certs --rigs` write."""
+    from ambguard import fleet, units
+    from ambguard.topology import load_topology
+
+    files = units.generate(load_topology(fleet.write_fleet(2, tmp_path, view=False)))
+    daq = files["ambguard-fleet-daq-02.service"]
+    assert "/etc/ambguard/zenoh/clients/rig-02.daq.json5" in daq
+    assert "LoadCredential=rig-02.daq-key.pem:/etc/ambguard/zenoh/certs/rig-02.daq-key.pem" in daq
+    assert "/etc/ambguard/zenoh/clients/record.json5" in files["ambguard-fleet-record.service"]
+    names = {f"clients/{i}.json5" for i in acl.fleet_identities(["rig-01", "rig-02"])}
+    assert {f"clients/{line.split('clients/')[1].split('.json5')[0]}.json5"
+            for text in files.values() for line in text.splitlines() if "clients/" in line} <= names
 
 
 def test_unknown_identities_and_topics_are_clear_errors():
