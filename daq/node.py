@@ -256,7 +256,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reorder-depth", type=int, default=8, help="UDP reorder window, frames")
     parser.add_argument("--reorder-wait-s", type=float, default=0.05,
                         help="longest a UDP frame waits for a missing predecessor (s)")
-    parser.add_argument("--replay", metavar="FILE", help="MCAP file to replay (with --source replay)")
+    parser.add_argument("--replay", metavar="PATH",
+                        help="MCAP recording to replay (with --source replay): a file, or a run folder of rotated files")
     parser.add_argument("--speed", type=parse_speed, default=1.0, metavar="1|N|max",
                         help="replay pace: 1 (real time), N times faster, or max")
     parser.add_argument("--as", dest="as_rig", metavar="RIG_ID", default=None,
@@ -271,9 +272,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def _replay_rig(args) -> tuple[Rig, str]:
     if not Path(args.replay).exists():
         raise SystemExit(f"ambguard daq: {args.replay}: no such recording")
-    try:
-        info, rig_yaml = recording.embedded_of(args.replay)
-    except recording.NotARecording as e:
+    from daq import mcapread
+
+    try:  # a run folder's files each embed the same rig: the first one's says it
+        info, rig_yaml = recording.embedded_of(mcapread.recording_files(args.replay)[0])
+    except (recording.NotARecording, mcapread.RecordingError) as e:
         raise SystemExit(f"ambguard daq: {e}") from None
     if args.rig is not None:
         rig = load_rig(args.rig)
@@ -289,7 +292,7 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.source == "replay":
         if not args.replay:
-            print("ambguard daq: --source replay needs --replay FILE", file=sys.stderr)
+            print("ambguard daq: --source replay needs --replay FILE|FOLDER", file=sys.stderr)
             return 2
         rig, rig_id = _replay_rig(args)
     else:

@@ -14,7 +14,6 @@ import pytest
 import zenoh
 from helpers import Inbox, wait_for
 
-from rigconfig import load_rig, rig_text
 from bus import ambguard_pb2 as pb
 from bus import codec, keys, session
 from bus.subscriber import Subscriber
@@ -23,6 +22,7 @@ from daq.calibration import Calibration, DaqCore
 from daq.node import frame_message
 from daq.recording import Embedded, RotatingRecorder
 from daq.sources import ReplaySource
+from rigconfig import load_rig, rig_text
 
 REPO = Path(__file__).resolve().parents[1]
 RIG = load_rig()
@@ -58,8 +58,10 @@ def recording(tmp_path_factory):
     return path, frames
 
 
-def test_replay_republishes_the_recorded_frames_in_order_under_the_replay_id(recording):
+@pytest.mark.parametrize("what", ["file", "run folder"])
+def test_replay_republishes_the_recorded_frames_in_order_under_the_replay_id(recording, what):
     path, recorded = recording
+    path = path if what == "file" else path.parent  # the recorder's run folder holds the one file
     replay_id = f"{RIG.rig_id}-replay"
     port = session.free_port()
     s = zenoh.open(session.loopback_config(port))

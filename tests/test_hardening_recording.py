@@ -171,7 +171,9 @@ def test_what_is_not_a_recording_is_said_so_by_info_recover_and_replay(tmp_path,
     for rig in ([], ["--rig", RIG_YAML]) if kind == "text" else (["--rig", RIG_YAML],):
         r = cli("daq", "--source", "replay", "--replay", p, "--speed", "max", "--wait-subscribers-s", "0", *rig,
                 timeout=60)
-        assert r.returncode != 0 and "not an MCAP recording" in r.stderr and "embeds no rig.yaml" not in r.stderr
+        # a replay takes a run folder too: an empty one is said to be empty
+        said = "no .mcap files in this folder" if kind == "folder" else "not an MCAP recording"
+        assert r.returncode != 0 and said in r.stderr and "embeds no rig.yaml" not in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("damage", ["truncated", "crc"])
