@@ -601,6 +601,7 @@ def validate(msg: Message, *, rig_id: str | None = None) -> None:
 # check that with hypothesis on valid, spoiled and re-ordered serialisations.
 
 _HEADER_FROM = pb.Header.FromString
+_UFS = UnknownFieldSet
 _UNPACK_D = struct.Struct("<d").unpack_from
 _PACK_D = struct.Struct("<d").pack
 _TUPLE_NEW = tuple.__new__
@@ -615,7 +616,12 @@ _FAULT_BYTES_KNOWN = bytes(range(_FAULT_ALL + 1))  # one-byte fault masks with k
 _LISTS: dict[bytes, tuple[tuple[str, ...], tuple[str, ...]]] = {}
 _LIST_SIZES: tuple[int, ...] = ()
 _LAST_LIST: dict[type[Message], tuple[bytes, tuple[str, ...], tuple[str, ...]]] = {}
-_LAST_MID: dict[type[Message], tuple] = {}  # the last (bytes from the rate to the samples, rate, names, units, n, bytes)
+# The last run from the rate to the samples' length each block type was seen with, valid: (those bytes,
+# rate, names, units, n_samples, the samples' byte count, the array's shape); the raw blocks' also as
+# _RAW_STREAM, for decode_block: (the bytes from the header's end to the samples' end, the run, its length,
+# shape, rate, names, units, n_samples), None where a block of it might exceed the size limit.
+_LAST_MID: dict[type[Message], tuple] = {}
+_RAW_STREAM: tuple | None = None
 _SMALL_VARINTS = tuple(_varint(i) for i in range(1 << 14))  # one- and two-byte varints, ready made
 
 
@@ -687,8 +693,9 @@ def _read_list(wire: bytes, pos: int) -> tuple[bytes, tuple[str, ...], tuple[str
 
 
 def _scan(t: type[Message], wire: bytes, rig_id: str | None):
-    """A valid block `t` laid out as upb writes one: (its Block, offset of the samples). None: not so
-    laid out, or not valid; the strict path decides."""
+    """A valid block `t` laid out as upb writes one: (its Block, offset of the samples, their shape).
+    None: not so laid out, or not valid; the strict path decides."""
+    global _RAW_STREAM
     try:
         n = len(wire)
         hl = wire[1]
@@ -716,7 +723,7 @@ def _scan(t: type[Message], wire: bytes, rig_id: str | None):
         # such run of this block type, seen valid, reads them all.
         mid = _LAST_MID.get(t)
         if mid is not None and wire.startswith(mid[0], he):
-            _, rate, names, units, ns, nb = mid
+            _, rate, names, units, ns, nb, shape = mid
             ds = he + len(mid[0])
         else:
             rate = _UNPACK_D(wire, he + 1)[0]
@@ -759,7 +766,12 @@ def _scan(t: type[Message], wire: bytes, rig_id: str | None):
             n_ch = len(names)
             if ns == 0 or nb != 4 * n_ch * ns:
                 return None
-            _LAST_MID[t] = (wire[he:ds], rate, names, units, ns, nb)
+            shape = (n_ch, ns)
+            _LAST_MID[t] = mid = (wire[he:ds], rate, names, units, ns, nb, shape)
+            if t is _RAW:
+                after = ds - he + nb  # decode_block takes headers of one length byte: at most 127 bytes
+                _RAW_STREAM = ((after, mid[0], ds - he, shape, rate, names, units, ns)
+                               if 2 + 127 + after <= MAX_PAYLOAD_BYTES[_RAW] else None)
         n_ch = len(names)
         pos = ds + nb
         if pos > n:
@@ -767,14 +779,14 @@ def _scan(t: type[Message], wire: bytes, rig_id: str | None):
         if t is _RAW:  # NaN allowed in raw data (a real rig's dropout): daq flags it
             if pos != n:
                 return None
-            return _TUPLE_NEW(Block, (t, h, rate, names, units, ns, (), 0, 0, 0, wire)), ds
+            return _TUPLE_NEW(Block, (t, h, rate, names, units, ns, (), 0, 0, 0, wire)), ds, shape
         flat = np.frombuffer(wire, _F32_LE, n_ch * ns, ds)
         if t is _TRUTH:
             if pos + 2 != n or wire[pos] != 0x38 or wire[pos + 1] != 0x01:
                 return None
             if not _all_finite(flat):
                 return None
-            return _TUPLE_NEW(Block, (t, h, rate, names, units, ns, (), 0, 0, 0, wire)), ds
+            return _TUPLE_NEW(Block, (t, h, rate, names, units, ns, (), 0, 0, 0, wire)), ds, shape
         # FrameBlock: one byte per fault mask (known bits only), then the gap fields if not 0
         if wire[pos] != 0x3A or wire[pos + 1] != n_ch:
             return None
@@ -790,7 +802,7 @@ def _scan(t: type[Message], wire: bytes, rig_id: str | None):
             return None
         if not _nan_explained(flat.reshape(n_ch, ns), faults):
             return None
-        return _TUPLE_NEW(Block, (t, h, rate, names, units, ns, tuple(faults), *extra, wire)), ds
+        return _TUPLE_NEW(Block, (t, h, rate, names, units, ns, tuple(faults), *extra, wire)), ds, shape
     except (IndexError, UnicodeDecodeError):
         return None
 
@@ -866,10 +878,10 @@ def _scan_checked(t: type[Message]) -> bool:
         got = _scan(t, wire, "scan-check")
         if got is None:
             return False
-        (_, h, rate, names, units, ns, faults, gb, gt, rs, _), ds = got
+        (_, h, rate, names, units, ns, faults, gb, gt, rs, _), ds, shape = got
         frame = t is pb.FrameBlock
         if (h != msg.header or rate != msg.sample_rate_hz or list(names) != list(msg.channel_names)
-                or list(units) != list(msg.units) or ns != msg.n_samples
+                or list(units) != list(msg.units) or ns != msg.n_samples or shape != (2, 3)
                 or np.frombuffer(wire, _F32_LE, 6, ds).tolist() != list(msg.data)
                 or (frame and (list(faults) != list(msg.channel_faults)
                                or (gb, gt, rs) != (msg.gap_before, msg.gaps_total, msg.raw_sequence)))):
@@ -879,7 +891,7 @@ def _scan_checked(t: type[Message]) -> bool:
 
 _FAST_SCAN: dict[type[Message], bool] = {t: _scan_checked(t) for t in _BLOCK_TYPES}
 _FAST_LIMIT: dict[type[Message], int] = {t: MAX_PAYLOAD_BYTES[t] for t in _BLOCK_TYPES if _FAST_SCAN[t]}
-_LISTS, _LIST_SIZES, _LAST_LIST, _LAST_MID = {}, (), {}, {}  # forget the lists of the check
+_LISTS, _LIST_SIZES, _LAST_LIST, _LAST_MID, _RAW_STREAM = {}, (), {}, {}, None  # forget the check's lists
 
 
 # ---------------------------------------------------------------------------------------------
@@ -911,6 +923,12 @@ _HEADER = pb.Header
 # bytes from the rate to the samples' length}); the tuple is held, so its id is not reused while it is
 # here. Only tuples (immutable) are remembered by identity.
 _ENC_LISTS: dict[int, tuple[tuple, bytes, dict]] = {}
+# The last stream encode_block wrote of each block type, valid: (the channel tuple, the array's shape, the
+# rate and its type, the bytes from the rate to the samples' length, the size limit). A block of the same
+# stream needs its header checked and its tail made only.
+_ENC_LAST: dict[type[Message], tuple] = {}
+_HEADS = tuple(b"\x0a" + _varint(i) for i in range(128))  # the header's tag and length (one byte)
+_JOIN = b"".join
 _TAIL_TRUTH = b"\x38\x01"  # truth = true
 
 
@@ -930,6 +948,25 @@ def encode_block(
     message: the same bytes, the same checks and errors, in under 2 us for a float32 array and
     a channel tuple seen before. The frame fields (channel_faults, gap_before, gaps_total, raw_sequence)
     are FrameBlock's only."""
+    last = _ENC_LAST.get(msg_type)
+    h = header
+    if (last is not None and last[0] is channels and type(data) is _NDARRAY and data.shape == last[1]
+            and type(sample_rate_hz) is last[3] and sample_rate_hz == last[2] and data.dtype is _F32_LE
+            and type(h) is _HEADER and not len(_UFS(h)) and h.schema_version == SCHEMA_VERSION and h.rig_id
+            and h.producer and _isfinite(h.source_time_s)):
+        if msg_type is _RAW and channel_faults is None and not (gap_before or gaps_total or raw_sequence):
+            tail = b""
+        else:
+            tail = _fast_tail(msg_type, data, last[1][0], channel_faults, gap_before, gaps_total, raw_sequence)
+        hdr = h.SerializePartialToString()  # proto3 has no required fields: SerializeToString's bytes
+        hl = len(hdr)
+        if tail is not None and hl < 128:
+            try:  # the array's own buffer where it is C-contiguous (bytes.join refuses any other)
+                wire = _JOIN((_HEADS[hl], hdr, last[4], data, tail))
+            except TypeError:
+                wire = _JOIN((_HEADS[hl], hdr, last[4], data.tobytes(), tail))
+            if len(wire) <= last[5]:
+                return wire
     if (type(data) is _NDARRAY and type(header) is _HEADER and data.ndim == 2 and data.dtype == _F32_LE
             and _FAST_SCAN.get(msg_type) and type(sample_rate_hz) in _RATE_TYPES and 0 < sample_rate_hz < _INF):
         entry = _ENC_LISTS.get(id(channels)) if type(channels) is tuple else None
@@ -962,7 +999,10 @@ def encode_block(
                 hl = len(hdr)
                 wire = b"".join((b"\x0a", _SMALL_VARINTS[hl] if hl < 16384 else _varint(hl), hdr, mid, data.tobytes(),
                                  tail))
-                if len(wire) <= MAX_PAYLOAD_BYTES[msg_type]:
+                limit = MAX_PAYLOAD_BYTES[msg_type]
+                if len(wire) <= limit:
+                    if type(channels) is tuple:  # remembered in _ENC_LISTS: held, immutable
+                        _ENC_LAST[msg_type] = (channels, data.shape, sample_rate_hz, type(sample_rate_hz), mid, limit)
                     return wire
     return _encode_block_checked(msg_type, header, sample_rate_hz, data, channels, channel_faults=channel_faults,
                                  gap_before=gap_before, gaps_total=gaps_total, raw_sequence=raw_sequence)
@@ -1158,18 +1198,37 @@ def decode_block(
     as a (channels, samples) float32 array, read-only (copy it to write): a view of the payload's bytes
     where they are laid out as upb writes them, else a copy; the same values as `block_array(decode(...))`.
     The same checks and errors as `decode`."""
+    if msg_type is _RAW and type(payload) is bytes and max_bytes is None:
+        # A raw block of the stream last seen (_scan's hit, for the bulk of the bus): a header of one
+        # length byte, then the stream's bytes from the rate to the samples' length, then the samples
+        # to the end (within the size limit: _RAW_STREAM is only set so); upb parses the header.
+        s = _RAW_STREAM
+        if s is not None:
+            after, run, run_len, shape, rate, names, units, ns = s
+            he = len(payload) - after  # where the header ends, if this is such a block
+            if 1 < he < 130 and payload[1] == he - 2 and payload[0] == 0x0A and payload.startswith(run, he):
+                try:
+                    h = _HEADER_FROM(payload[2:he])
+                except _PbDecodeError:
+                    h = None
+                if (h is not None and not len(_UFS(h)) and h.schema_version == SCHEMA_VERSION and h.producer
+                        and _isfinite(h.source_time_s)):
+                    r = h.rig_id
+                    if r and (rig_id is None or r == rig_id):
+                        return (_TUPLE_NEW(Block, (_RAW, h, rate, names, units, ns, (), 0, 0, 0, payload)),
+                                _F32_2D(shape, _F32_LE, payload, he + run_len))
     if type(payload) is bytes and max_bytes is None and 0 < len(payload) <= _FAST_LIMIT.get(msg_type, 0):
         got = _scan(msg_type, payload, rig_id)
         if got is not None:
-            block, ds = got
-            return block, _F32_2D((len(block[3]), block[5]), _F32_LE, payload, ds)
+            block, ds, shape = got
+            return block, _F32_2D(shape, _F32_LE, payload, ds)
     if msg_type not in _BLOCK_PLANS:
         raise TypeError(f"{msg_type!r} is not a sample block type")
     wire = _payload_bytes(msg_type, payload, max_bytes)
     got = _scan(msg_type, wire, rig_id) if _FAST_SCAN[msg_type] else None
     if got is not None:
-        block, ds = got
-        return block, _F32_2D((len(block[3]), block[5]), _F32_LE, wire, ds)
+        block, ds, shape = got
+        return block, _F32_2D(shape, _F32_LE, wire, ds)
     msg, wire = _parse(msg_type, wire, max_bytes)
     flat = _check_block_message(msg, rig_id, wire, True)
     if flat.flags.writeable:  # a copy out of the container: read-only too, as the view is

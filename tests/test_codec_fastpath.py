@@ -267,3 +267,75 @@ def test_block_array_is_writable_and_decode_block_refuses_other_types():
     with pytest.raises(TypeError, match="no frame fields"):
         codec.encode_block(pb.RawBlock, codec.make_header(RIG, 1, 0.0, "p"), 1e4, np.zeros((1, 1)),
                            [codec.Channel("a", "V")], gap_before=1)
+
+
+@SETTINGS
+@given(blocks(finite=False), st.data())
+def test_encode_block_of_a_stream_seen_takes_and_refuses_what_encode_does(block, draw):
+    """encode_block remembers the last stream it wrote (channel tuple, shape, rate): a block of the same
+    stream with a spoiled header, samples or frame fields, or a non-contiguous array, still gets the
+    outcome of `encode` of the built block."""
+    msg_type, h, rate, data, channels, frame = block
+    channels = tuple(channels)  # a tuple is remembered by identity
+    first = _outcome(lambda: codec.encode_block(msg_type, h, rate, data, channels, **frame))
+    if first[0] == "ok":
+        assert codec._ENC_LAST[msg_type][0] is channels
+    h = pb.Header.FromString(h.SerializeToString())
+    spoil = draw.draw(st.sampled_from(["none", "rig", "producer", "version", "time", "unknown", "fortran",
+                                       "strided", "nan", "faults", "bits", "gap", "float64"]))
+    if spoil in ("rig", "producer"):
+        setattr(h, "rig_id" if spoil == "rig" else "producer", "")
+    elif spoil == "version":
+        h.schema_version = draw.draw(st.sampled_from([0, 2]))
+    elif spoil == "time":
+        h.source_time_s = draw.draw(st.sampled_from([math.nan, math.inf, -math.inf]))
+    elif spoil == "unknown":  # a header parsed from a newer producer's payload
+        h = pb.Header.FromString(h.SerializeToString() + bytes([0xF8, 0x07, 0x01]))
+    elif spoil == "fortran":
+        data = np.asfortranarray(data)
+    elif spoil == "strided":
+        data = np.repeat(data, 2, axis=1)[:, ::2]
+    elif spoil == "nan":
+        data = data.copy()
+        data[draw.draw(st.integers(0, data.shape[0] - 1)), 0] = np.nan
+    elif spoil == "faults" and msg_type is pb.FrameBlock:
+        frame["channel_faults"] = frame["channel_faults"][:-1]
+    elif spoil == "bits" and msg_type is pb.FrameBlock:
+        frame["channel_faults"] = [16] * len(channels)
+    elif spoil == "gap" and msg_type is pb.FrameBlock:
+        frame["gap_before"] = draw.draw(st.sampled_from([0, 1, -1, 2**64]))
+    elif spoil == "float64":
+        data = data.astype(np.float64)
+    expect = _outcome(lambda: codec.encode(BUILDERS[msg_type](h, rate, data, list(channels), **frame)))
+    assert _outcome(lambda: codec.encode_block(msg_type, h, rate, data, channels, **frame)) == expect
+
+
+def test_a_raw_stream_seen_valid_still_has_each_header_checked():
+    """decode_block reads a raw block of the last stream seen valid in one comparison after the header:
+    the header of each block is still checked in full (the same errors as decode)."""
+    good = _raw_wire()
+    codec.decode_block(pb.RawBlock, good)
+    assert good.startswith(codec._RAW_STREAM[1], good[1] + 2)
+    h = pb.Header.FromString(good[2:2 + good[1]])
+
+    def with_header(**fields) -> bytes:
+        one = pb.Header()
+        one.CopyFrom(h)
+        for k, v in fields.items():
+            setattr(one, k, v)
+        return one.SerializeToString()
+
+    bad = {"unknown": h.SerializeToString() + b"\x40\x01", "version": with_header(schema_version=2),
+           "rig": with_header(rig_id=""), "producer": with_header(producer=""),
+           "time": with_header(source_time_s=math.nan), "twice": h.SerializeToString() + b"\x08\x02"}
+    for what, hdr in bad.items():
+        wire = bytes([0x0A, len(hdr)]) + hdr + good[2 + good[1]:]
+        expect = _outcome(lambda w=wire: codec.decode(pb.RawBlock, w))
+        assert expect[0] == "DecodeError", what
+        assert _outcome(lambda w=wire: codec.decode_block(pb.RawBlock, w)) == expect, what
+    with pytest.raises(codec.DecodeError, match="wrong rig"):
+        codec.decode_block(pb.RawBlock, good, rig_id=RIG + "x")
+    for wire in (good[:-1], good + b"\x00", good[:1]):
+        assert _outcome(lambda w=wire: codec.decode_block(pb.RawBlock, w)) == _outcome(
+            lambda w=wire: codec.decode(pb.RawBlock, w))
+    assert codec.decode_block(pb.RawBlock, good, rig_id=RIG)[0].payload is good

@@ -180,3 +180,20 @@ def test_the_scanner_serves_every_block_type():
     """If a schema change breaks what the scanner reads, every block is decoded the strict way (correct,
     ~3x slower) and this test says so: the scanner must then be updated, not silently lost."""
     assert all(codec._FAST_SCAN[t] for t in (pb.RawBlock, pb.TruthBlock, pb.FrameBlock))
+
+
+@SETTINGS
+@given(blocks(finite=False), st.sampled_from(SPOILS), st.sampled_from([None, "own", "other"]), st.data())
+def test_a_stream_seen_valid_lets_no_spoiled_block_of_it_through(block, how, rig, draw):
+    """decode_block remembers the last valid stream (for a raw block: its bytes from the rate to the samples'
+    length) and reads a block of it in one comparison: a payload of that stream spoiled anywhere, the
+    header included, still gets the strict path's outcome."""
+    msg_type, h, rate, data, channels, frame = block
+    good = _reference(msg_type, h, rate, data, channels, **frame).SerializeToString()
+    rig_id = {None: None, "own": h.rig_id, "other": h.rig_id + "x"}[rig]
+    if _outcome(lambda: _strict(msg_type, good, None))[0] == "ok":
+        codec.decode_block(msg_type, good)  # the stream is the one seen last from here on
+        if msg_type is pb.RawBlock:
+            assert codec._RAW_STREAM is not None and good.startswith(codec._RAW_STREAM[1], good[1] + 2)
+    wire = _spoil(good, how, draw.draw)
+    assert _outcome(lambda: _fast(msg_type, wire, rig_id)) == _outcome(lambda: _strict(msg_type, wire, rig_id))
