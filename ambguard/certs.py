@@ -163,7 +163,8 @@ def make_certs(directory: str | Path, *, identities=IDENTITIES, router_names=(),
         p = d / f"{ident}-usrpwd.json5"
         conf = {"mode": "client", "connect": {"endpoints": [f"tcp/127.0.0.1:{DEFAULT_PORT}"]}, "listen": {"endpoints": []},
                 "scouting": SCOUTING_OFF, "transport": {"auth": {"usrpwd": {"user": ident, "password": pw}}}}
-        text = (f"// The `{ident}` service as a usrpwd client of deploy/zenoh/router-usrpwd.json5 (tcp, loopback only),\n"
+        text = (f"// The `{ident}` identity as a usrpwd client of the router without TLS (router-usrpwd.json5: the "
+                "committed one,\n// or a fleet's from `ambguard router generate --rigs`; tcp, loopback only),\n"
                 "// made by `ambguard certs` with its password: keep it 0600.\n" + json.dumps(conf, indent=2) + "\n")
         _write(p, text.encode(), private=True)
         clients[ident] = p

@@ -356,6 +356,7 @@ class SoakResult:
     machine_cpu_percent: float = math.nan   # the whole machine, % of one core
     load_avg: tuple = ()
     cores: int = 0
+    acl: bool = False                       # through the fleet's ACL router, each service as its identity
 
     @property
     def holds(self) -> bool:
@@ -401,7 +402,7 @@ def soak_once(n: int, minutes: float, out: Path, *, pace: str = "1", view: bool 
               block_samples: int | None = None, acl: bool = False, report=print) -> SoakResult:
     """One fleet of `n` rigs for `minutes` of measurement (after every service is ready); `acl`: through the
     fleet's ACL router, each service as its identity."""
-    res = SoakResult(rigs=n, minutes=minutes, cores=os.cpu_count() or 0)
+    res = SoakResult(rigs=n, minutes=minutes, cores=os.cpu_count() or 0, acl=acl)
     run_dir = out / f"rigs-{n:02d}"
     topo_path = write_fleet(n, run_dir, base_rig=base_rig, pace=pace, view=view, block_samples=block_samples, acl=acl)
     from ambguard.topology import load_topology
@@ -576,7 +577,7 @@ def soak(ns: list[int], minutes: float, out: Path, *, pace: str = "1", view: boo
             if not r.holds and not keep_going:
                 break
     held = [r.rigs for r in results if r.holds]
-    report("\n## fleet soak\n\n" + summary_table(results))
+    report("\n## fleet soak" + (" (through the fleet's ACL router)" if acl else "") + "\n\n" + summary_table(results))
     report(f"\nlargest N with zero loss: {max(held) if held else 'none'} (of {', '.join(map(str, ns))} tried; "
            f"{os.cpu_count()} cores, shared with whatever else ran: figures under load are pessimistic)")
     return results

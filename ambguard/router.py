@@ -62,11 +62,11 @@ DEFAULT_PORT = 7447
 def rig_identity(role: str, rig_id: str) -> str:
     """The identity of `role` on one rig of a fleet: `<rig id>.<role>`, e.g. `rig-01.daq`.
 
-    The dot: a rig id never ends in a role after a dot of its own that could be mistaken (the role is
-    what follows the last dot, and roles have none), it is a character of an X.509 PrintableString
-    (the common name needs no UTF8String) and of a DNS name (the leaf's subject alternative name
-    carries the identity as a dNSName), it is not the usrpwd dictionary's `user:password` separator,
-    and a Zenoh ACL subject is any string. `@` would be none of the middle two."""
+    Why a dot: the role is what follows the last dot (roles have none; rig ids may), so an identity
+    splits one way; a dot is a character of an X.509 PrintableString (the common name) and of a DNS
+    name (the leaf's subject alternative name carries the identity as a dNSName); it is not the `:`
+    of the usrpwd dictionary's `user:password` lines; and a Zenoh ACL subject is any string. `@` is
+    neither a PrintableString nor a DNS-name character."""
     if role not in PER_RIG:
         raise ValueError(f"{role!r} has no identity per rig; the per-rig roles are {', '.join(PER_RIG)}")
     return f"{keys.validate_name(rig_id)}{SCOPE_SEP}{role}"

@@ -252,7 +252,7 @@ def test_a_fleet_of_two_rigs_runs_through_one_acl_router_and_is_measured(tmp_pat
     identity, the recorder as every rig's; nothing lost, every rig's data recorded."""
     lines: list[str] = []
     res = fleet.soak_once(2, 0.25, tmp_path, view=False, acl=True, report=lines.append)
-    assert res.ok, (res.problem, lines)
+    assert res.ok and res.acl, (res.problem, lines)
     assert (tmp_path / "rigs-02" / "certs" / "rig-02.daq-usrpwd.json5").exists()
     ids = ["rig-01", "rig-02"]
     assert set(res.lost) == set(ids) == set(res.lost_at_start)
