@@ -182,6 +182,16 @@ def test_generate_for_a_fleet_writes_its_configs_in_out_and_checks_them(tmp_path
     assert main(["router", "generate", "--rigs", "rig-01", "-o", str(out), "--check"]) == 1  # another fleet
 
 
+def test_generate_for_a_fleet_from_its_topology_equals_the_list(tmp_path, capsys):
+    from ambguard import fleet
+
+    topo = fleet.write_fleet(2, tmp_path / "f", view=False)
+    assert main(["router", "generate", "--topology", str(topo), "-o", str(tmp_path / "z")]) == 0
+    assert main(["router", "generate", "--rigs", "rig-01,rig-02", "-o", str(tmp_path / "z"), "--check"]) == 0
+    assert main(["router", "generate", "--topology", str(DEPLOY / "topology" / "plant.yaml"), "-o", str(tmp_path)]) == 2
+    assert "declares no per-rig identity" in capsys.readouterr().err
+
+
 def test_certs_for_a_fleet_from_a_list_or_a_topology(tmp_path, capsys):
     from ambguard import fleet
 
