@@ -102,18 +102,28 @@ def views(layout: RigLayout, *, live: bool = False) -> dict[str, list[ViewSpec]]
             "AMB and compensation": amb, "Truth (simulation)": truth, "Health": health}
 
 
-def _view(v: ViewSpec):
+def _ranges(made: dict, window_s: float | None) -> list:
+    """Visible time ranges on both timelines: the last `window_s` before the cursor, or (None) everything up to it;
+    built once per window for a blueprint (`made`), its views share them (building them is the cost)."""
+    got = made.get(window_s)
+    if got is None:
+        import rerun.blueprint as rrb
+
+        start = (rrb.TimeRangeBoundary.infinite() if window_s is None
+                 else rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s))
+        got = made[window_s] = [rrb.VisibleTimeRange(tl, start=start, end=rrb.TimeRangeBoundary.cursor_relative())
+                                for tl in (TL_SOURCE, TL_LOG)]
+    return got
+
+
+def _view(v: ViewSpec, made: dict):
     import rerun.blueprint as rrb
 
-    ranges = None
-    if v.window_s is not None:
-        ranges = [rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-v.window_s),
-                                       end=rrb.TimeRangeBoundary.cursor_relative()) for tl in (TL_SOURCE, TL_LOG)]
+    ranges = None if v.window_s is None else _ranges(made, v.window_s)
     contents = list(v.contents)
     if v.kind in ("orbit", "uv", "bode"):
         if v.kind == "bode":  # the curve of the whole run up to the cursor
-            ranges = [rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.infinite(),
-                                           end=rrb.TimeRangeBoundary.cursor_relative()) for tl in (TL_SOURCE, TL_LOG)]
+            ranges = _ranges(made, None)
         return rrb.Spatial2DView(origin=v.origin, contents=contents, name=v.name, time_ranges=ranges)
     if v.kind == "series":
         return rrb.TimeSeriesView(origin=v.origin, contents=contents, name=v.name, time_ranges=ranges,
@@ -132,23 +142,24 @@ def blueprint(layout: RigLayout, *, live: bool = False):
     import rerun.blueprint as rrb
 
     tabs = views(layout, live=live)
+    made: dict = {}  # time ranges shared by the views
     n_pl, n_tdb = len(layout.planes), len(layout.tdbs)
-    ov = [_view(v) for v in tabs["Overview"]]
+    ov = [_view(v, made) for v in tabs["Overview"]]
     overview = rrb.Vertical(
         rrb.Horizontal(*ov[:n_pl], name="orbits"),
         rrb.Horizontal(*ov[n_pl:n_pl + n_tdb], name="TDB radius"),
         rrb.Horizontal(*ov[n_pl + n_tdb:], name="speed, states, events"),
         row_shares=[2, 2, 1.5], name="Overview")
-    orbits = rrb.Grid(*(_view(v) for v in tabs["Orbits and (u, v)"]), grid_columns=max(n_pl, n_tdb),
+    orbits = rrb.Grid(*(_view(v, made) for v in tabs["Orbits and (u, v)"]), grid_columns=max(n_pl, n_tdb),
                       name="Orbits and (u, v)")
-    onex_v = [_view(v) for v in tabs["1X and run-up"]]
+    onex_v = [_view(v, made) for v in tabs["1X and run-up"]]
     onex = rrb.Vertical(rrb.Horizontal(*onex_v[:2]), rrb.Grid(*onex_v[2:], grid_columns=n_pl), row_shares=[1, 3],
                         name="1X and run-up")
-    amb_v = [_view(v) for v in tabs["AMB and compensation"]]
+    amb_v = [_view(v, made) for v in tabs["AMB and compensation"]]
     amb = rrb.Vertical(amb_v[0], rrb.Horizontal(*amb_v[1:4]), rrb.Horizontal(*amb_v[4:]), name="AMB and compensation")
-    tr_v = [_view(v) for v in tabs["Truth (simulation)"]]
+    tr_v = [_view(v, made) for v in tabs["Truth (simulation)"]]
     truth = rrb.Vertical(rrb.Horizontal(*tr_v[:2]), rrb.Horizontal(*tr_v[2:2 + n_tdb]),
                          rrb.Horizontal(*tr_v[2 + n_tdb:]), name="Truth (simulation)")
-    health = rrb.Horizontal(*(_view(v) for v in tabs["Health"]), name="Health")
+    health = rrb.Horizontal(*(_view(v, made) for v in tabs["Health"]), name="Health")
     return rrb.Blueprint(rrb.Tabs(overview, orbits, onex, amb, truth, health, active_tab=0),
                          rrb.TimePanel(state="expanded", timeline=TL_SOURCE), collapse_panels=False)

@@ -780,6 +780,15 @@ def static_items(layout: RigLayout, *, speed_max_hz: float = 100.0) -> list[tupl
 
     p, out = layout.paths, []
     r1, r2 = layout.detect_radius_m * UM_PER_M, layout.release_radius_m * UM_PER_M
+    made: dict[tuple, object] = {}
+
+    def once(make, *args):
+        """One archetype for every entity that shows the same (a clearance circle is drawn in four views, the
+        y-up flip in most 2D ones): building them is what costs, logging one twice does not."""
+        key = (make, *args)
+        if key not in made:
+            made[key] = make(*args)
+        return made[key]
 
     def line(entity: str, name: str, color, width: float = 1.0) -> None:
         out.append((entity, rr.SeriesLines(names=[name], colors=_rgba([color]), widths=[width])))
@@ -798,19 +807,19 @@ def static_items(layout: RigLayout, *, speed_max_hz: float = 100.0) -> list[tupl
             out.append((p.runup(plane, q), rr.Points2D.from_fields(radii=[POINT_RADIUS_UM / 2], colors=_rgba([colour[plane]]))))
         out.append((f"{p.uv('planes', plane)}/point_um", rr.Points2D.from_fields(radii=[POINT_RADIUS_UM],
                                                                                  colors=_rgba([colour[plane]]))))
-        out.append((p.orbit(plane), _flip()))
-        out.append((p.orbit(plane, "clearance_um"), _circle(clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
-        out.append((p.orbit(plane, "r1_um"), _circle(r1, f"r1 {r1:.0f} µm", C_R1, 25.0)))
-        out.append((p.orbit(plane, "r2_um"), _circle(r2, f"r2 {r2:.0f} µm", C_R2, 5.0)))
+        out.append((p.orbit(plane), once(_flip)))
+        out.append((p.orbit(plane, "clearance_um"), once(_circle, clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
+        out.append((p.orbit(plane, "r1_um"), once(_circle, r1, f"r1 {r1:.0f} µm", C_R1, 25.0)))
+        out.append((p.orbit(plane, "r2_um"), once(_circle, r2, f"r2 {r2:.0f} µm", C_R2, 5.0)))
         out.append((p.orbit(plane, "path_um"), rr.LineStrips2D.from_fields(colors=_rgba([C_X]), radii=[1.0])))
-        out.append((p.uv("planes", plane), _flip()))
-        out.append((f"{p.uv('planes', plane)}/clearance_um", _circle(clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
+        out.append((p.uv("planes", plane), once(_flip)))
+        out.append((f"{p.uv('planes', plane)}/clearance_um", once(_circle, clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
         # Bode: speed (Hz) scaled so that 0..max speed spans about 0..clearance on screen.
         sx = max(clear, 100.0) / max(speed_max_hz, 1.0)
-        out.append((p.runup(plane, "bode_amp_um"), _flip(sx)))
+        out.append((p.runup(plane, "bode_amp_um"), once(_flip, sx)))
         out.append((p.runup(plane, "bode_phase_deg"), rr.Transform3D(scale=[360.0 / max(speed_max_hz, 1.0), -1.0, 1.0])))
-        out.append((p.runup(plane, "polar_um"), _flip()))
-        out.append((p.runup(plane, "polar_um/clearance_um"), _circle(clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
+        out.append((p.runup(plane, "polar_um"), once(_flip)))
+        out.append((p.runup(plane, "polar_um/clearance_um"), once(_circle, clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
         for q, ymax, unit in (("bode_amp_um", clear, "µm"), ("bode_phase_deg", 180.0, "°")):
             ymin = 0.0 if unit == "µm" else -180.0
             lift = 0.04 * (ymax - ymin)  # tick labels just above the axis, inside the view
@@ -834,14 +843,14 @@ def static_items(layout: RigLayout, *, speed_max_hz: float = 100.0) -> list[tupl
                                                                            colors=_rgba([colour[tdb]]))))
         line(p.tdb(tdb, "duty/contact_time_s"), f"{tdb} contact time (s)", C_CLEAR)
         line(p.tdb(tdb, "duty/whirl_cycles"), f"{tdb} whirl cycles in contact", C_Y)
-        out.append((p.uv("tdb", tdb), _flip()))
-        out.append((f"{p.uv('tdb', tdb)}/clearance_um", _circle(clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
+        out.append((p.uv("tdb", tdb), once(_flip)))
+        out.append((f"{p.uv('tdb', tdb)}/clearance_um", once(_circle, clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
         out.append((p.tdb(tdb, "contact"), rr.StateConfiguration(values=list(CONTACT_COLORS),
                                                                  colors=_rgba(list(CONTACT_COLORS.values())))))
-        out.append((p.truth_tdb(tdb, "orbit"), _flip()))
-        out.append((p.truth_tdb(tdb, "orbit/clearance_um"), _circle(clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
-        out.append((p.truth_tdb(tdb, "orbit/r1_um"), _circle(r1, f"r1 {r1:.0f} µm", C_R1, 25.0)))
-        out.append((p.truth_tdb(tdb, "orbit/r2_um"), _circle(r2, f"r2 {r2:.0f} µm", C_R2, 5.0)))
+        out.append((p.truth_tdb(tdb, "orbit"), once(_flip)))
+        out.append((p.truth_tdb(tdb, "orbit/clearance_um"), once(_circle, clear, f"{tdb} clearance {clear:.0f} µm", C_CLEAR)))
+        out.append((p.truth_tdb(tdb, "orbit/r1_um"), once(_circle, r1, f"r1 {r1:.0f} µm", C_R1, 25.0)))
+        out.append((p.truth_tdb(tdb, "orbit/r2_um"), once(_circle, r2, f"r2 {r2:.0f} µm", C_R2, 5.0)))
         out.append((p.truth_tdb(tdb, "orbit/path_um"), rr.LineStrips2D.from_fields(colors=_rgba([C_TRUTH]), radii=[1.0])))
     tdb_colours = [colour[t] for t in layout.tdbs]
     out.append((p.truth_tdbs("radius_um"), rr.SeriesLines(names=[f"TRUTH {t} radius (µm)" for t in layout.tdbs],
