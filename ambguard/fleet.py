@@ -655,12 +655,10 @@ def run(args: argparse.Namespace) -> int:
     if args.fleet_command == "write":
         return 0
     from ambguard.topology import load_topology
+    from bus.service import stop_on_signals
 
     stop = threading.Event()
-    import signal
-
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop, name="stop:fleet")
     try:
         with fleet_launch(load_topology(path), out, report=lambda line: print(f"[fleet] {line}", flush=True)) as launch:
             print(f"[fleet] {len(launch.services)} services up; logs in {out}", flush=True)

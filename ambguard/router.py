@@ -36,7 +36,6 @@ import argparse
 import json
 import logging
 import re
-import signal
 import sys
 import threading
 from collections.abc import Mapping
@@ -602,9 +601,10 @@ def run(args: argparse.Namespace) -> int:
     except Exception as e:  # zenoh.ZError: a listener that cannot bind, a certificate that does not load
         print(f"ambguard router run: cannot start: {e}", file=sys.stderr)
         return 3
+    from bus.service import stop_on_signals
+
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop, name="stop:router")
     with session:
         print("router ready", flush=True)
         while not stop.wait(0.5):  # a bounded wait, so the signal handler's flag is seen promptly

@@ -127,6 +127,18 @@ def watchdog_interval_s(environ=os.environ) -> float | None:
         return None
 
 
+def stop_on_signals(event: threading.Event, signals=(signal.SIGTERM, signal.SIGINT), *, name: str = "stop") -> None:
+    """Handlers (main thread only) for `signals` that set `event`. A handler runs in the main thread
+    between two bytecodes, possibly while that thread holds the event's own lock (inside Event.wait or
+    set, a plain Lock): setting it in the handler would then deadlock. A thread sets it instead, as soon
+    as the main thread lets go."""
+    def handler(*_args) -> None:
+        threading.Thread(target=event.set, name=name, daemon=True).start()
+
+    for sig in signals:
+        signal.signal(sig, handler)
+
+
 class Service:
     def __init__(
         self,
@@ -263,12 +275,13 @@ class Service:
         log.info("%s ready on rig %s", self.name, self.rig_id)
 
     def request_stop(self, *_args) -> None:
-        """Signal-safe: only sets the stop event; the owner's loop does the shutdown."""
+        """Only sets the stop event; the owner's loop does the shutdown. Not for a signal handler:
+        install_signal_handlers."""
         self.stop_event.set()
 
     def install_signal_handlers(self) -> None:
-        signal.signal(signal.SIGTERM, self.request_stop)
-        signal.signal(signal.SIGINT, self.request_stop)
+        """SIGTERM and SIGINT set the stop event (main thread only)."""
+        stop_on_signals(self.stop_event, name=f"stop:{self.name}")
 
     def stop(self) -> None:
         self.stop_event.set()

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
-import signal
 import sys
 import threading
 import time
@@ -26,7 +25,7 @@ import zenoh
 
 from bus import ambguard_pb2 as pb
 from bus import codec, keys, registry
-from bus.service import Service, ask, config_key
+from bus.service import Service, ask, config_key, stop_on_signals
 from bus.session import add_zenoh_args, session_from_args
 from bus.subscriber import RateLimitedLogger, SequenceTracker
 from daq.calibration import Calibration
@@ -330,8 +329,7 @@ def run(args: argparse.Namespace) -> int:
     with session_from_args(args) as session:
         files = RigFiles(session, rig, rig_dir, single_id=wanted[0] if single else None)
         stop = threading.Event()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
+        stop_on_signals(stop, name="stop:record")
         seen: set[str] = set(wanted)
         seen_lock = threading.Lock()
         discovery = None

@@ -268,3 +268,24 @@ def test_a_later_counter_source_does_not_bring_back_replaced_subscriber_counters
     svc.add_counter_source(lambda: {"blocks": 3}, replace_subscribers=True)
     svc.add_counter_source(lambda: {"extra": 1})
     assert svc.all_counters() == {"blocks": 3, "extra": 1}
+
+
+STOP_UNDER_LOCK = textwrap.dedent("""
+    import os, signal, sys, threading
+    from bus.service import Service
+    svc = Service(None, "test-rig", "child")
+    svc.install_signal_handlers()
+    # CPython's Event waits and sets under a plain Lock (its Condition's): the signal comes while this, the
+    # main thread, holds it, as it does for an instant inside every Event.wait(timeout) of a service loop.
+    with svc.stop_event._cond:
+        os.kill(os.getpid(), signal.SIGTERM)  # the handler runs here, in this thread, under the lock
+    print("stopped" if svc.stop_event.wait(30) else "not stopped", flush=True)
+""")
+
+
+def test_a_stop_signal_while_the_main_thread_holds_the_stop_events_lock_still_stops():
+    # A handler that set the event itself would wait for the lock its own thread holds: the child hung.
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    r = subprocess.run([sys.executable, "-c", STOP_UNDER_LOCK], cwd=REPO, env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "stopped", (r.stdout, r.stderr)
