@@ -5,6 +5,13 @@ cost per second of data.
 The recording is a simulated shock run (`ambguard sim shock --mcap`, 28 Hz, the paper's 3 A shock), made once
 per run. Speeds are source seconds per wall second (x real time); `cpu_x` uses the process's CPU time (all
 threads: Rerun encodes in its own), which the shared machine disturbs less than wall time.
+
+`replay_full_rate_cpu_breakdown` says where that replay's CPU goes, in ms per second of data: the replay's own
+thread step by step, and Rerun's threads (its file writer encodes the Arrow chunks and LZ4-compresses them).
+On two cores x real time is at most 2000 / (all CPU) and 1000 / (the larger of the two parts): the 100x goal
+needs 20 ms or less per second of data in all, and Rerun's threads alone take 20-28 (dashboards/README.md).
+`marginal_cpu_x` takes off a replay of the first 20 ms, which still reads and decodes the whole file: the
+reading is mostly taken off with the start-up, so that figure flatters.
 """
 
 from __future__ import annotations
@@ -56,6 +63,73 @@ def _replay(files, out: Path, **kw) -> dict:
     return {"value": round(span / wall, 1), "cpu_x": round(span / cpu, 1),
             "marginal_cpu_x": round((span - 0.02) / max(cpu - cpu0, 1e-9), 1), "startup_cpu_s": round(cpu0, 3),
             "source_s": round(span, 3), "rows": s.rows, "rows_per_cpu_s": int(s.rows / cpu)}
+
+
+def _breakdown(files, out: Path) -> dict:
+    """Where a full-rate replay's CPU goes: dashboards.replay.replay run as it is, its steps timed in this thread
+    (time.thread_time around each call): reading (the reader's iteration: tolerant read, zstd, CRC, strict
+    decode), converting (Converter, BlockBatcher, merge), sending (Arrow columns and send_columns), the start-up
+    (rig file, Rerun stream and file sink with the blueprint, static items); the rest of this thread is the
+    replay's own loop. Rerun's threads (file writer: Arrow IPC encoding, LZ4, the writes; batcher) are the
+    process's CPU less this thread's. Each in ms of CPU per second of data (1000 / x real time)."""
+    import rerun as rr
+
+    from daq import mcapread
+    from dashboards import blueprint as bp
+    from dashboards import logging as dlog
+    from dashboards import replay as rp
+    from dashboards import stream
+
+    acc: dict[str, float] = {}
+
+    def timed(step, fn):
+        def wrapper(*a, **kw):
+            t = time.thread_time()
+            try:
+                return fn(*a, **kw)
+            finally:
+                acc[step] = acc.get(step, 0.0) + time.thread_time() - t
+        return wrapper
+
+    orig_iter = mcapread.Reader.__iter__
+
+    def timed_iter(self):
+        it = orig_iter(self)
+        while True:
+            t = time.thread_time()
+            m = next(it, None)
+            acc["read"] = acc.get("read", 0.0) + time.thread_time() - t
+            if m is None:
+                return
+            yield m
+
+    patches = [(mcapread.Reader, "__iter__", timed_iter)]
+    patches += [(dlog.Converter, n, timed("convert", getattr(dlog.Converter, n))) for n in ("blocks", "message", "finish")]
+    patches += [(dlog.BlockBatcher, n, timed("convert", getattr(dlog.BlockBatcher, n))) for n in ("add", "drain")]
+    patches += [(dlog, "merge", timed("convert", dlog.merge)), (dlog, "columns", timed("send", dlog.columns)),
+                (rr.RecordingStream, "send_columns", timed("send", rr.RecordingStream.send_columns)),
+                (rp, "layout_for", timed("start-up", rp.layout_for)),
+                (rr.RecordingStream, "save", timed("start-up", rr.RecordingStream.save)),
+                (bp, "blueprint", timed("start-up", bp.blueprint)),
+                (rr.RecordingStream, "flush", timed("flush_and_close", rr.RecordingStream.flush)),
+                (rr.RecordingStream, "disconnect", timed("flush_and_close", rr.RecordingStream.disconnect)),
+                (stream.RerunOut, "static", timed("start-up", stream.RerunOut.static)),
+                (dlog, "static_items", timed("start-up", dlog.static_items))]
+    saved = [(obj, name, obj.__dict__[name]) for obj, name, _ in patches]
+    try:
+        for obj, name, fn in patches:
+            setattr(obj, name, fn)
+        t, c = time.thread_time(), time.process_time()
+        s = rp.replay(files, out)
+        t, c = time.thread_time() - t, time.process_time() - c
+    finally:
+        for obj, name, fn in saved:
+            setattr(obj, name, fn)
+    span = s.source_span_s[1] - s.source_span_s[0]
+    ms = {k: round(v / span * 1e3, 1) for k, v in acc.items()}
+    return {"value": round(c / span * 1e3, 1), "this_thread": round(t / span * 1e3, 1), **ms,
+            "loop_and_rest": round((t - sum(acc.values())) / span * 1e3, 1),
+            "rerun_threads": round((c - t) / span * 1e3, 1)}
 
 
 def _rerun_only(files, out: Path) -> dict:
@@ -248,6 +322,8 @@ def run() -> list[dict]:
         files, plant_files = rp.recording_files(full), rp.recording_files(plant)
         rp.replay(files, tmp / "warm.rrd", span=(None, 0.5))  # imports and first calls out of the figures
         full_r = _replay(files, tmp / "full.rrd")
+        parts = [_breakdown(files, tmp / "parts.rrd") for _ in range(3)]
+        parts = min(parts, key=lambda p: p["value"])  # the least disturbed of three
         plant_r = _replay(plant_files, tmp / "plant.rrd")
         dec_r = _replay(files, tmp / "dec.rrd", decimate=10)
         span = full_r["source_s"]
@@ -260,6 +336,8 @@ def run() -> list[dict]:
     return [
         {"name": "replay_full_rate", "unit": "x real time", **full_r,
          "note": "frames, truth, status, events at 10 kHz into an .rrd with the blueprint; goal >= 100x"},
+        {"name": "replay_full_rate_cpu_breakdown", "unit": "ms CPU per s of data", **parts,
+         "note": "where replay_full_rate's CPU goes, the least of three replays: this thread's steps, Rerun's threads"},
         {"name": "replay_plant_recording", "unit": "x real time", **plant_r, "note": "no truth (a real rig's recording)"},
         {"name": "replay_decimate_10", "unit": "x real time", **dec_r, "note": "min/max envelope of 10 samples"},
         {"name": "rerun_send_and_encode_only", "unit": "x real time (CPU)", **rerun_only,
