@@ -19,9 +19,11 @@ from pathlib import Path
 from google.protobuf.message import Message
 
 from daq.recording import Embedded
+from rigconfig.schema import Monitor
 
-DEFAULT_PRE_S = 2.0
-DEFAULT_POST_S = 3.0
+# The rig file's monitor.incident_pre_s / incident_post_s defaults (`ambguard monitor` takes the rig's values)
+DEFAULT_PRE_S = Monitor.model_fields["incident_pre_s"].default
+DEFAULT_POST_S = Monitor.model_fields["incident_post_s"].default
 TIME_EPS_S = 1e-9  # source times are float sums of sample periods: window edges are inclusive to this
 
 

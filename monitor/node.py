@@ -281,15 +281,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--incident-dir", default="recordings/incidents", metavar="DIR",
                         help="where incident files go (default ./recordings/incidents)")
     parser.add_argument("--no-incidents", action="store_true", help="write no incident files")
-    parser.add_argument("--incident-pre-s", type=float, default=DEFAULT_PRE_S,
-                        help=f"seconds before a contact event in its incident file (default {DEFAULT_PRE_S:g})")
-    parser.add_argument("--incident-post-s", type=float, default=DEFAULT_POST_S,
-                        help=f"seconds after it (default {DEFAULT_POST_S:g})")
+    parser.add_argument("--incident-pre-s", type=float, default=None,
+                        help="seconds before a contact event in its incident file (default: the rig file's "
+                             f"monitor.incident_pre_s, {DEFAULT_PRE_S:g} if it has none)")
+    parser.add_argument("--incident-post-s", type=float, default=None,
+                        help=f"seconds after it (default: monitor.incident_post_s, {DEFAULT_POST_S:g})")
     parser.add_argument("--duration-s", type=float, default=None, help="stop after this wall time (s)")
     g = parser.add_argument_group("replay", "run the core over a recording offline instead of serving the bus")
     g.add_argument("--replay", metavar="FILE", help="MCAP recording whose frames to run the core over")
     g.add_argument("--json", action="store_true", help="with --replay: print one JSON object")
     add_zenoh_args(parser)
+
+
+def incident_span_s(rig: Rig, pre_s: float | None = None, post_s: float | None = None) -> tuple[float, float]:
+    """Seconds an incident file holds before and after its contact event: the command line's, else the rig
+    file's monitor.incident_pre_s / incident_post_s."""
+    from monitor.settings import MonitorSettings
+
+    s = MonitorSettings.from_rig(rig)
+    return (s.incident_pre_s if pre_s is None else pre_s, s.incident_post_s if post_s is None else post_s)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -305,9 +315,10 @@ def run(args: argparse.Namespace) -> int:
                          f"got {args.status_hz}")
     if args.stale_s is not None and not args.stale_s > 0:
         raise SystemExit(f"ambguard monitor: --stale-s must be > 0, got {args.stale_s}")
-    if not (args.incident_pre_s >= 0 and args.incident_post_s >= 0):
+    if not all(v is None or v >= 0 for v in (args.incident_pre_s, args.incident_post_s)):
         raise SystemExit("ambguard monitor: --incident-pre-s and --incident-post-s must be >= 0")
     rig = load_rig(args.rig)
+    pre_s, post_s = incident_span_s(rig, args.incident_pre_s, args.incident_post_s)
     rig_id = keys.validate_name(args.rig_id or rig.rig_id)
     core = make_core(rig)
     log.info("core kernel ready in %.1f s", warm_up(rig))  # before the liveliness token says the node is up
@@ -318,7 +329,7 @@ def run(args: argparse.Namespace) -> int:
         svc = Service(session, rig_id, SERVICE)
         svc.install_signal_handlers()
         writer = None if args.no_incidents else IncidentWriter(Path(args.incident_dir), embedded_for(rig, rig_id))
-        capture = None if args.no_incidents else IncidentCapture(args.incident_pre_s, args.incident_post_s)
+        capture = None if args.no_incidents else IncidentCapture(pre_s, post_s)
         with svc:
             node = MonitorNode(svc, core, status_hz=args.status_hz, stale_s=stale_s, capture=capture,
                                incidents=writer)

@@ -378,6 +378,10 @@ class Monitor(_Section):
     """Resolution of the run-up/coast-down (Bode/polar) record."""
     stale_after_s: Pos = 0.5
     """STALE_INPUT after this long without frames (the node's clock)."""
+    incident_pre_s: Seconds = 2.0
+    """An incident file (ambguard monitor --incident-dir) holds this long before its contact event ..."""
+    incident_post_s: Seconds = 3.0
+    """... and this long after it."""
 
     @model_validator(mode="after")
     def _rules(self):

@@ -14,7 +14,7 @@ from test_monitor_runs import rig, shock_runs
 from ambguard.closed_loop import _Monitor
 from monitor import replay_cli
 from monitor.core import MonitorCore
-from monitor.node import default_stale_s
+from monitor.node import default_stale_s, incident_span_s
 from monitor.settings import MonitorSettings
 from rigconfig import ConfigError, load_rig, packaged_rig_text, parse_rig, read_yaml
 from rigconfig.schema import Monitor
@@ -99,11 +99,14 @@ def test_persistent_cycles_from_the_yaml_delay_the_alarm_by_the_extra_turns():
 
 
 def test_every_caller_takes_the_settings_from_the_rig(tmp_path):
-    r = load_rig(_rig_file(tmp_path, _with_monitor(persistent_cycles=7, stale_after_s=1.25)))
+    r = load_rig(_rig_file(tmp_path, _with_monitor(persistent_cycles=7, stale_after_s=1.25, incident_pre_s=0.7,
+                                                   incident_post_s=4.5)))
     assert replay_cli.make_core(r).s.persistent_cycles == 7   # ambguard monitor --replay, ambguard sim shock --monitor
     assert MonitorCore(r).s.persistent_cycles == 7            # the core's default (the node's make_core)
     assert _Monitor(r).core.s.persistent_cycles == 7          # the closed loop
     assert default_stale_s(r) == 1.25                         # the node's stale-input time
+    assert incident_span_s(r) == (0.7, 4.5)                   # the node's incident files ...
+    assert incident_span_s(r, 0.2, None) == (0.2, 4.5)        # ... unless the command line says otherwise
 
 
 @pytest.mark.parametrize(
@@ -120,6 +123,7 @@ def test_every_caller_takes_the_settings_from_the_rig(tmp_path):
         ({"keyphasor_low_v": 4.0}, "monitor.keyphasor_low_v", "below keyphasor_high_v"),
         ({"keyphasor_fault_anomalies": 30}, "monitor.keyphasor_fault_anomalies", "keyphasor_fault_window_turns"),
         ({"min_speed_hz": 150.0}, "monitor.min_speed_hz", "below speed.max_hz"),
+        ({"incident_post_s": -1.0}, "monitor.incident_post_s", "must be >= 0"),
     ],
 )
 def test_a_bad_monitor_value_is_one_line_naming_the_file_and_the_key(tmp_path, values, key, words):

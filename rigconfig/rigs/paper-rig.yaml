@@ -193,3 +193,5 @@ monitor:
   bistable_dwell_s: 5.0                     # chosen: BISTABLE_RISK after 5 s in a bi-stable band of the rub map
   runup_bin_hz: 0.25                        # the rub map's grid (rigmodel.analytic_cache, 0.25 Hz)
   stale_after_s: 0.5                        # 50 frame periods at the bus's 100 blocks/s
+  incident_pre_s: 2.0                       # chosen: the free whirl before the shock, 60 turns at 30 Hz
+  incident_post_s: 3.0                      # chosen: re-levitation and the 1 s free it must hold (relevitate)
