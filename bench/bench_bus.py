@@ -1,11 +1,25 @@
 """Bus benchmarks: codec throughput of a raw block against the element-by-element codec it replaced
 and against naive JSON, and loopback publish->receive latency and loss of raw blocks at the 10 kHz
-sample rate over two sessions."""
+sample rate over two sessions.
+
+The codec's figures are medians over paired rounds. On the shared machine one process's speed shifts
+by up to ~1.9x within a run, for the baseline and the fast path alike (each figure gives the range of
+its rounds: within one run the baseline spanned 9.9k-16.4k blocks/s, within another the fast path
+160k-300k). The former
+figure, the best rate of each of five rounds of 0.5 s divided (legacy, proto, fast, json in turn, no
+warm-up), took each side's best from whichever round caught a fast spell: over six runs of one codec
+it read 15.3-25.6. Here a warm-up round is not counted, each of 11 rounds of 0.25 s times the baseline
+and the fast path back to back, their order swapped every round, and a ratio is the median of the
+rounds' own ratios: 18.1-19.8 over the same six runs (load average 1.7-2.5;
+`python -m bench -k bench_bus`, the two versions alternated). The best-of ratio over the same rounds
+is still given (`raw_block_fast_path_vs_legacy_best_of`, 18.2-19.7 there) to compare; the median is
+the figure, as a fast spell in one half of one pair moves it least."""
 
 from __future__ import annotations
 
 import json
 import math
+import statistics
 import threading
 import time
 
@@ -20,6 +34,8 @@ from bus.subscriber import Subscriber
 RIG = "bench-rig"
 N_SAMPLES = 100
 SAMPLE_RATE_HZ = 10_000.0
+ROUNDS = 11  # codec rounds counted, each timing every roundtrip for SLICE_S of CPU time
+SLICE_S = 0.25
 
 
 # ---------------------------------------------------------------------------------------------
@@ -135,29 +151,46 @@ def bench_codec() -> list[dict]:
     fast = codec.encode_block(pb.RawBlock, h, SAMPLE_RATE_HZ, data, codec.RAW_CHANNELS)
     assert fast == codec.encode(codec.raw_block(h, SAMPLE_RATE_HZ, data))  # the same bytes on the wire,
     assert fast == _legacy_encode(_legacy_raw_block(h, SAMPLE_RATE_HZ, data))  # as before
-    # Rates in this process's CPU time, in interleaved rounds, best of each: on the shared machine wall
-    # time counts the other processes' turns, and their load drifts during the run (five rounds: with three
-    # the ratio of the fast path read 13-17 within minutes under a load average of 6-12).
-    rates: dict[str, float] = {}
-    for _ in range(5):
-        for name, fn in (("legacy", legacy_roundtrip), ("proto", proto_roundtrip), ("fast", fast_roundtrip),
-                         ("json", json_roundtrip)):
-            rates[name] = max(rates.get(name, 0.0), _rate(fn, 0.5, time.process_time))
+    # Rates in this process's CPU time (wall time counts the other processes' turns), in rounds: one
+    # warm-up round, not counted, then ROUNDS rounds of SLICE_S each, the baseline and the fast path
+    # adjacent in either order (see the module's docstring).
+    order = (("legacy", legacy_roundtrip), ("fast", fast_roundtrip), ("proto", proto_roundtrip),
+             ("json", json_roundtrip))
+    for _name, fn in order:
+        _rate(fn, 0.1, time.process_time)
+    rounds: list[dict[str, float]] = []
+    for i in range(ROUNDS):
+        rounds.append({name: _rate(fn, SLICE_S, time.process_time) for name, fn in (order if i % 2 else order[::-1])})
+
+    def median_rate(name: str) -> dict:
+        """The median rate over the rounds, with the range of the rounds' rates (the machine's drift)."""
+        each = [r[name] for r in rounds]
+        return {"unit": "blocks/s", "value": round(statistics.median(each)), "statistic": "median of rounds",
+                "rounds_min": round(min(each)), "rounds_max": round(max(each))}
+
+    def paired(num: str, den: str, digits: int = 1, **extra) -> dict:
+        """The median over the rounds of num/den in each, with the range of the rounds' ratios."""
+        each = [r[num] / r[den] for r in rounds]
+        return {"unit": "ratio", "value": round(statistics.median(each), digits), "statistic": "median of rounds",
+                "rounds": len(each), "rounds_min": round(min(each), digits), "rounds_max": round(max(each), digits),
+                **extra}
+
     size = len(fast)
     return [
-        {"name": "raw_block_encode_decode", "unit": "blocks/s", "value": round(rates["proto"]),
+        {"name": "raw_block_encode_decode", **median_rate("proto"),
          "block": f"{len(codec.RAW_CHANNELS)}x{N_SAMPLES}", "bytes": size},
-        {"name": "raw_block_encode_block_decode_block", "unit": "blocks/s", "value": round(rates["fast"]),
+        {"name": "raw_block_encode_block_decode_block", **median_rate("fast"),
          "note": "encode_block (bytes from the array, no message built) + decode_block (samples as a view)"},
-        {"name": "raw_block_legacy_encode_decode_baseline", "unit": "blocks/s", "value": round(rates["legacy"]),
+        {"name": "raw_block_legacy_encode_decode_baseline", **median_rate("legacy"),
          "note": "the element-by-element codec the fast path replaced (tolist/extend, ListFields walk, asarray)"},
-        {"name": "raw_block_codec_vs_legacy", "unit": "ratio", "value": round(rates["proto"] / rates["legacy"], 1),
+        {"name": "raw_block_codec_vs_legacy", **paired("proto", "legacy"),
          "note": "raw_block + encode + decode + block_array, as every caller does"},
-        {"name": "raw_block_fast_path_vs_legacy", "unit": "ratio", "value": round(rates["fast"] / rates["legacy"], 1),
-         "note": "encode_block + decode_block"},
-        {"name": "raw_block_json_encode_decode", "unit": "blocks/s", "value": round(rates["json"])},
-        {"name": "raw_block_proto_vs_json", "unit": "ratio", "value": round(rates["proto"] / rates["json"], 2),
-         "needed_blocks_per_s": registry.BLOCK_RATE_HZ},
+        {"name": "raw_block_fast_path_vs_legacy", **paired("fast", "legacy"), "note": "encode_block + decode_block"},
+        {"name": "raw_block_fast_path_vs_legacy_best_of", "unit": "ratio",
+         "value": round(max(r["fast"] for r in rounds) / max(r["legacy"] for r in rounds), 1),
+         "statistic": "best round of each, divided (the former figure)", "rounds": len(rounds)},
+        {"name": "raw_block_json_encode_decode", **median_rate("json")},
+        {"name": "raw_block_proto_vs_json", **paired("proto", "json", 2), "needed_blocks_per_s": registry.BLOCK_RATE_HZ},
     ]
 
 
