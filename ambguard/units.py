@@ -11,8 +11,8 @@ deploy/zenoh/), the router's address (`--router`), and the identity's private ke
 (LoadCredential=, read from the credentials folder `%d`; a compose secret in a container), so no other
 service's user can read it. The router stanza (`command: router`) gets `<etc>/zenoh/router.json5` and its key.
 
-systemd: a service that runs a bus Service (NOTIFYING) is `Type=notify` and tells systemd READY=1 with its
-first Health and WATCHDOG=1 with every Health after it (bus.service); `WatchdogSec` is 10 Health periods, the
+systemd: a service that runs a bus Service (NOTIFYING) is `Type=notify` and tells systemd READY=1 once it
+has declared all it subscribes and publishes (bus.service.Service.ready) and WATCHDOG=1 with every Health after; `WatchdogSec` is 10 Health periods, the
 registry's rule for a topic that is no longer alive, so a service whose health loop stopped is killed and,
 with `restart: on-failure|always`, restarted. Others are `Type=simple`. Each unit runs as its own dynamic
 user (DynamicUser=, with StateDirectory= and CacheDirectory= of its own), has MemoryMax=, CPUQuota= and
@@ -264,7 +264,7 @@ def systemd_unit(topo: Topology, name: str, site: Site, names_here: list[str], h
         lines.append(f"# After {', '.join(remote_after)}: another host's service, ordered by the bus, not by systemd.")
     lines += [f"StartLimitIntervalSec={START_LIMIT_INTERVAL_S}", f"StartLimitBurst={START_LIMIT_BURST}", "", "[Service]"]
     if notify:
-        lines += ["# READY=1 with its first Health, WATCHDOG=1 with each one after (bus.service).",
+        lines += ["# READY=1 once all it subscribes and publishes is declared, WATCHDOG=1 with each Health (bus.service).",
                   "Type=notify", "NotifyAccess=main", f"WatchdogSec={WATCHDOG_S}s"]
     else:
         lines += ["Type=simple"]
