@@ -21,6 +21,7 @@ import numpy as np
 
 from rigconfig import add_rig_arg, load_rig
 
+OPERATOR = "operator"  # the shock is the operator's command: issuer and key cmd/controller/operator (bus/keys.py)
 REQUIRED = ("rig", "daq", "record", "monitor", "relevitate")  # what the story needs of a topology
 MAX_LIVE_LINES = 40           # event lines printed while the demo runs (a bouncing rotor makes many)
 LIVE_KINDS = ("CONTACT_START", "PERSISTENT_CONTACT_ALARM", "CONTACT_END", "RELEVITATION_START",
@@ -212,7 +213,7 @@ def _shock_and_wait(launch, rig, args, live: LiveEvents) -> int:
     acks = []
     ack_sub = session.declare_subscriber(keys.ack_controller(rig.rig_id),
                                          lambda s: acks.append(codec.decode(pb.CommandAck, s.payload.to_bytes())))
-    cmd = Publisher(session, keys.cmd_controller(rig.rig_id), pb.ControllerCommand)
+    cmd = Publisher(session, keys.cmd_controller(rig.rig_id, OPERATOR), pb.ControllerCommand)
     pace = _pace(args)
     wall = (lambda sim_s: sim_s / pace) if math.isfinite(pace) else (lambda sim_s: 0.0)
     armed = live.wait(_armed, 30.0 + 3 * wall(args.shock_at_s))
@@ -226,7 +227,7 @@ def _shock_and_wait(launch, rig, args, live: LiveEvents) -> int:
         shock_at_s = max(shock_at_s, armed.header.source_time_s + 0.2)
     ttl_s = rig.relevitation.max_command_ttl_s
     shock = pb.ControllerCommand(
-        header=codec.make_header(rig.rig_id, 1, 0.0, "demo"), command_id="demo-shock-1", issuer="demo", ttl_s=ttl_s,
+        header=codec.make_header(rig.rig_id, 1, 0.0, "demo"), command_id="demo-shock-1", issuer=OPERATOR, ttl_s=ttl_s,
         shock=pb.ShockCommand(amplitude_a=rig.shock.amplitude_a, duration_s=rig.shock.duration_s, phase_deg=0.0,
                               at_time_s=shock_at_s))
     # The controller takes a shock scheduled within [now, now + TTL] of its own clock: wait until the

@@ -11,7 +11,9 @@ certificate (deploy/zenoh/router.json5, TLS on every link), or, where TLS is off
 user (deploy/zenoh/router-usrpwd.json5, loopback only). How a grant becomes Zenoh ACL rules:
 
 - may put K:        ingress `put` on K from that identity; it may also serve K (ingress
-                    `declare_queryable` and `reply`: bus.service answers for the last message);
+                    `declare_queryable` and `reply`: bus.service answers for the last message); for a
+                    topic with a key per sender (registry `sender_key`: the controller's commands) K is
+                    the identity's own, `cmd/controller/<role>`, so the key names who sent a command;
 - may subscribe K:  ingress `declare_subscriber` on K, and egress `put` on K to it; it may also ask K
                     (ingress `query`, egress `reply`), as may the server of K;
 - answers / asks:   the same for query-only keys (daq serves config/rig and config/calibration);
@@ -210,15 +212,18 @@ def topology_identities(path) -> list[str]:
 # -- key expressions ----------------------------------------------------------------------------
 
 
-def topic_key(topic: str, rig: str = ALL_RIGS) -> str:
-    """Key expression of a registry topic (or HEALTH) for `rig` ('*': every rig on this router)."""
+def topic_key(topic: str, rig: str = ALL_RIGS, sender: str | None = None) -> str:
+    """Key expression of a registry topic (or HEALTH) for `rig` ('*': every rig on this router). With `sender`
+    (a role), the key that role puts the topic on: its own for a topic with a key per sender (the controller's
+    commands: `cmd/controller/<role>`), the topic's key for the others."""
     if topic == HEALTH:
         suffix = "health/*/stats"
     elif topic in CONFIG:
         suffix = f"config/{CONFIG[topic]}"
     elif topic in registry.TOPICS:
-        probe = "x"
-        suffix = registry.TOPICS[topic].key(probe)[len(keys.prefix(probe)) + 1:]
+        probe, t = "x", registry.TOPICS[topic]
+        key = t.key(probe) if sender is None or t.sender_key is None else t.sender_key(probe, sender)
+        suffix = key[len(keys.prefix(probe)) + 1:]
     else:
         raise ValueError(f"unknown topic {topic!r}; topics: {', '.join([*registry.TOPICS, HEALTH, *CONFIG])}")
     return f"{_prefix(rig)}/{suffix}"
@@ -278,7 +283,8 @@ def _policy(ident: str, g: Grant, rig: str, announce: str, rules: list, subjects
             rules.append(_rule(rid, messages, flow, key_exprs))
             mine.append(rid)
 
-    put_keys = [topic_key(t, rig) for t in g.put] + [stats_key(s, rig) for s in g.services]
+    role = split_identity(ident)[0]  # the sender of its own keys (cmd/controller/<role>): in a fleet, too
+    put_keys = [topic_key(t, rig, role) for t in g.put] + [stats_key(s, rig) for s in g.services]
     serve_keys = put_keys + [topic_key(t, rig) for t in g.answers]
     sub_keys = [topic_key(t, rig) for t in g.subscribe]
     ask_keys = sub_keys + [topic_key(t, rig) for t in g.asks] + serve_keys
@@ -300,8 +306,9 @@ def _policy(ident: str, g: Grant, rig: str, announce: str, rules: list, subjects
 
 def grants_table(grants: Mapping[str, Grant] = GRANTS, rig: str = "<rig>") -> str:
     """Markdown: identity, may put, may subscribe, liveliness (the table in deploy/README.md)."""
-    def ks(topics, services=()) -> str:
-        names = [topic_key(t, "x").removeprefix("ambguard/x/") for t in topics] + [f"health/{s}/stats" for s in services]
+    def ks(topics, services=(), sender=None) -> str:
+        names = [topic_key(t, "x", sender).removeprefix("ambguard/x/") for t in topics] + \
+            [f"health/{s}/stats" for s in services]
         return "<br>".join(f"`{n}`" for n in names) or "—"
 
     def also(what: str, topics) -> str:
@@ -311,11 +318,13 @@ def grants_table(grants: Mapping[str, Grant] = GRANTS, rig: str = "<rig>") -> st
     lines = [f"Keys below `ambguard/{rig}/`. What a service may put it may also answer queries for (its last "
              "message); what it may subscribe to it may also ask for. Query-only keys are marked *answers* / *asks*. "
              f"On a fleet's router (`ambguard router generate --rigs`) the roles marked *per rig* have an identity per "
-             f"rig, `{rig}{SCOPE_SEP}<role>`, with that rig's keys only, and none for every rig.", "",
+             f"rig, `{rig}{SCOPE_SEP}<role>`, with that rig's keys only, and none for every rig. A commander puts on its "
+             "own command key, `cmd/controller/<its role>`; the controller refuses a command whose `issuer` is not "
+             "that role.", "",
              "| identity | role | may put | may subscribe | liveliness |",
              "|---|---|---|---|---|"]
     for ident, g in grants.items():
-        puts = ks(g.put, g.services) + also("*answers*", g.answers)
+        puts = ks(g.put, g.services, ident) + also("*answers*", g.answers)
         subs = ks(g.subscribe) + also("*asks*", g.asks)
         live = []
         if g.services:

@@ -2,17 +2,18 @@
 
 Layout (one rig per prefix so one router can serve several rigs and an ACL can be written per rig):
 
-    ambguard/<rig>/raw                   RawBlock           rig or sim_rig -> daq
-    ambguard/<rig>/frames                FrameBlock         daq -> monitor, dashboards
-    ambguard/<rig>/truth                 TruthBlock         sim_rig only
-    ambguard/<rig>/status                MonitorStatus      monitor
-    ambguard/<rig>/events                Event              any service
-    ambguard/<rig>/cmd/controller        ControllerCommand  relevitate (ACL: only its identity)
-    ambguard/<rig>/ack/controller        CommandAck         controller (sim_rig or real adapter)
-    ambguard/<rig>/cmd/relevitate        ControllerCommand  operator -> relevitate: its mode (body `mode`)
-    ambguard/<rig>/ack/relevitate        CommandAck         relevitate: the mode in force (ACL: only its identity)
-    ambguard/<rig>/health/<service>      liveliness token   every service
-    ambguard/<rig>/health/<service>/stats Health            every service, ~1 Hz
+    ambguard/<rig>/raw                     RawBlock           rig or sim_rig -> daq
+    ambguard/<rig>/frames                  FrameBlock         daq -> monitor, dashboards
+    ambguard/<rig>/truth                   TruthBlock         sim_rig only
+    ambguard/<rig>/status                  MonitorStatus      monitor
+    ambguard/<rig>/events                  Event              any service
+    ambguard/<rig>/cmd/controller/<issuer> ControllerCommand  a key per commander (relevitate, operator; ACL:
+                                                              each identity its own), issuer = the last chunk
+    ambguard/<rig>/ack/controller          CommandAck         controller (sim_rig or real adapter)
+    ambguard/<rig>/cmd/relevitate          ControllerCommand  operator -> relevitate: its mode (body `mode`)
+    ambguard/<rig>/ack/relevitate          CommandAck         relevitate: the mode in force (ACL: only its identity)
+    ambguard/<rig>/health/<service>        liveliness token   every service
+    ambguard/<rig>/health/<service>/stats  Health             every service, ~1 Hz
 """
 
 from __future__ import annotations
@@ -60,8 +61,21 @@ def events(rig_id: str) -> str:
     return f"{prefix(rig_id)}/events"
 
 
-def cmd_controller(rig_id: str) -> str:
-    return f"{prefix(rig_id)}/cmd/controller"
+def cmd_controller(rig_id: str, issuer: str) -> str:
+    """The key `issuer` commands the controller on: `.../cmd/controller/<issuer>` (issuer = the commander's
+    role: relevitate, operator). The router's ACL gives each commanding identity its own key only, so the key,
+    unlike the `issuer` field of the payload, says who sent the command."""
+    return f"{prefix(rig_id)}/cmd/controller/{validate_name(issuer, 'issuer')}"
+
+
+def cmd_controller_all(rig_id: str) -> str:
+    """Selector of every commander's key on a rig: what the controller (and the recorder, the view) subscribe to."""
+    return f"{prefix(rig_id)}/cmd/controller/*"
+
+
+def cmd_controller_issuer(key: str) -> str:
+    """The issuer a command key names: its last chunk (`relevitate` for `ambguard/r/cmd/controller/relevitate`)."""
+    return str(key).rsplit("/", 1)[-1]
 
 
 def ack_controller(rig_id: str) -> str:

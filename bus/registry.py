@@ -25,6 +25,9 @@ class Topic:
     # Delivery: high-rate data DROP under congestion so that a slow subscriber never blocks a
     # producer (loss shows as sequence gaps); commands, acks and events BLOCK (reliable, rare).
     drop_when_congested: bool
+    # A topic with a key per sender: (rig_id, sender) -> the key one sender puts on; `key` is then the selector
+    # of every sender's. The controller's commands: the sender is the issuer, bound to its identity by the ACL.
+    sender_key: Callable[[str, str], str] | None = None
 
 
 TOPICS: dict[str, Topic] = {
@@ -35,7 +38,7 @@ TOPICS: dict[str, Topic] = {
         Topic("truth", pb.TruthBlock, keys.truth, BLOCK_RATE_HZ, True, True),
         Topic("status", pb.MonitorStatus, keys.status, 20.0, True, True),
         Topic("events", pb.Event, keys.events, 0.0, True, False),
-        Topic("cmd_controller", pb.ControllerCommand, keys.cmd_controller, 0.0, True, False),
+        Topic("cmd_controller", pb.ControllerCommand, keys.cmd_controller_all, 0.0, True, False, keys.cmd_controller),
         Topic("ack_controller", pb.CommandAck, keys.ack_controller, 0.0, True, False),
         # The operator's mode switch of relevitate and its acknowledgement: the command envelope and ack of the
         # controller's port (body `mode`) on keys of their own; recorded, so a recording says who switched what.

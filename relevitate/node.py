@@ -5,9 +5,10 @@ back into monitor.api's StatusSnapshot and MonitorEvent), daq's frames on `.../f
 control-current phasors, phase, SMC replica), the controller's `CommandAck`s on `.../ack/controller`, and the
 operator's mode switch on `.../cmd/relevitate` (a `ControllerCommand` with body `mode`; the ACL lets only the
 operator identity put there).
-Out: `ControllerCommand`s on `.../cmd/controller`, the supervisor's events on `.../events` (producer
-`relevitate`, one bus EventKind per supervisor kind), a `CommandAck` on `.../ack/relevitate` for every mode
-command, Health like every service (its message names a mode other than auto, and who set it).
+Out: `ControllerCommand`s on `.../cmd/controller/relevitate` (its own command key, named by its issuer), the
+supervisor's events on `.../events` (producer `relevitate`, one bus EventKind per supervisor kind), a `CommandAck`
+on `.../ack/relevitate` for every mode command, Health like every service (its message names a mode other than
+auto, and who set it).
 
 The operator's switch: `ambguard relevitate --set-mode off|advise|auto [--reason TEXT]` puts a mode command and
 waits for relevitate's ack (`set_mode_over_bus`). The mode holds until the next one; a restarted relevitate
@@ -170,7 +171,7 @@ class RelevitateNode:
         self.stale_s = stale_s
         self.clock = clock
         self.token = run_token or format(time.time_ns() // 1_000_000 % (36 ** 8), "x")
-        self.cmd_pub = svc.publisher(keys.cmd_controller(self.rig_id), pb.ControllerCommand)
+        self.cmd_pub = svc.publisher(keys.cmd_controller(self.rig_id, supervisor.s.issuer), pb.ControllerCommand)
         self.event_pub = svc.publisher(keys.events(self.rig_id), pb.Event)
         self.mode_ack_pub = svc.publisher(keys.ack_relevitate(self.rig_id), pb.CommandAck)
         self._mode_note = "" if supervisor.mode == "auto" else f"mode {supervisor.mode} (--mode at start)"
@@ -536,7 +537,7 @@ def run(args: argparse.Namespace) -> int:
             node = RelevitateNode(svc, rig, Supervisor(s, model), stale_s=args.stale_s,
                                   run_token=f"{os.getpid():x}{time.time_ns() // 1_000_000 % 0xFFFFFF:x}")
             print(f"relevitate: {keys.status(rig_id)}, {keys.events(rig_id)}, {keys.frames(rig_id)} -> "
-                  f"{keys.cmd_controller(rig_id)}; mode {s.mode}, methods {','.join(s.methods)}", flush=True)
+                  f"{keys.cmd_controller(rig_id, s.issuer)}; mode {s.mode}, methods {','.join(s.methods)}", flush=True)
             svc.ready()
             deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
             while not svc.stop_event.is_set():

@@ -11,6 +11,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from bus import keys
+
 METHODS = ("occ", "smc_hold", "pssc", "smc", "pssc_step")  # every method relevitate.methods knows
 MODES = ("auto", "advise", "off")
 
@@ -133,8 +135,10 @@ class Settings:
             bad("mode", f"must be one of {', '.join(MODES)}")
         if self.tdb not in {t.name for t in self.tdbs}:
             bad("tdb", f"must name one of the rig's TDBs ({', '.join(t.name for t in self.tdbs)})")
-        if not self.issuer:
-            bad("issuer", "must not be empty")
+        try:
+            keys.validate_name(self.issuer, "issuer")  # it names the command key, cmd/controller/<issuer>
+        except ValueError as e:
+            bad("issuer", str(e))
 
     def tdb_limits(self, name: str | None = None) -> TdbLimits:
         name = name or self.tdb

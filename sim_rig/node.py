@@ -2,8 +2,9 @@
 
 The node publishes exactly what a real controller's data port would (RawBlock on `raw`), plus
 simulation truth on its own key. It never blocks on a slow subscriber (data publishers use DROP;
-a subscriber that misses blocks sees sequence gaps). Commands arrive on `cmd/controller`, are
-judged by the pure `CommandBook` at the controller's own clock (simulation time) between blocks,
+a subscriber that misses blocks sees sequence gaps). Commands arrive on `cmd/controller/<issuer>` (a key
+per commander, which the router's ACL gives to that identity alone; a command whose `issuer` is not its key's
+is refused), are judged by the pure `CommandBook` at the controller's own clock (simulation time) between blocks,
 and every one is answered on `ack/controller`. A TTL that lapses inside a block splits the block
 so the compensation stops on the exact sample; a scheduled shock is armed in the block it falls in.
 """
@@ -27,7 +28,7 @@ from bus.service import Service
 from bus.session import add_zenoh_args, session_from_args
 from bus.subscriber import RateLimitedLogger, escape
 from rigconfig import add_rig_arg, load_rig
-from sim_rig.commands import CommandBook, Limits, identity_problem, peek_identity
+from sim_rig.commands import IDENT_MAX_CHARS, CommandBook, Limits, identity_problem, peek_identity
 
 log = logging.getLogger("sim_rig.node")
 
@@ -81,13 +82,17 @@ def warm_up(sim) -> None:
 class ControllerPort:
     """Commands in, acks out, for a controller whose clock is `clock()`; pure book underneath.
 
-    Every payload on `cmd/controller` is taken by a Zenoh callback that only copies it into a
-    bounded intake (never a ring that drops silently); an intake thread decodes it strictly and
+    Every payload on `cmd/controller/*` is taken by a Zenoh callback that only copies it, with the key it
+    came on, into a bounded intake (never a ring that drops silently). The key's last chunk is the sender
+    (`cmd/controller/<issuer>`: the ACL lets each commanding identity put on its own only, and Zenoh gives a
+    subscriber no other trustworthy sender identity): every answer of the intake is addressed to it, and a
+    command whose `issuer` is another is refused (its ack and a COMMAND_REJECTED event). An intake thread
+    decodes each payload strictly and
     - queues a valid command for the controller loop, which judges it at the next block boundary
       (`poll(now_s)`, where the controller's state changes) and acks it;
     - answers at once what it can address but not accept: a payload that fails the strict decode
-      but whose command id and issuer read leniently (`peek_identity`), a full queue ("busy");
-    - counts what it cannot address (no readable id and issuer) and reports it as a
+      but whose command id reads leniently (`peek_identity`), an issuer not the key's, a full queue ("busy");
+    - counts what it cannot address (no readable id, or a sender too long to echo) and reports it as a
       COMMAND_REJECTED event, at most one a second.
     Individual acks are paid from a token bucket (`ACK_RATE_HZ`, `ACK_BURST`): past it a flood is
     answered per issuer, one overload ack a second, and counted, never dropped unsaid.
@@ -107,7 +112,7 @@ class ControllerPort:
         self._rlog = RateLimitedLogger(log)
         self._bucket = TokenBucket(ACK_RATE_HZ, ACK_BURST, clock())
         self.shocks = ShockDriver()
-        self._intake: deque[tuple[bytes, int]] = deque()
+        self._intake: deque[tuple[bytes, int, str]] = deque()  # payload, its size, the sender its key names
         self._intake_lock = threading.Lock()
         self._wake = threading.Event()
         self._closed = threading.Event()
@@ -117,11 +122,11 @@ class ControllerPort:
         self._unreadable = 0
         self._unreadable_last = ""
         self.counts = {"commands_received": 0, "commands_unreadable": 0, "commands_overload": 0,
-                       "commands_intake_full": 0, "acks_sent": 0}
+                       "commands_intake_full": 0, "commands_wrong_issuer": 0, "acks_sent": 0}
         self._sub = None
         session = getattr(svc, "session", None)
         if session is not None:
-            self._sub = session.declare_subscriber(keys.cmd_controller(svc.rig_id), self._on_sample)
+            self._sub = session.declare_subscriber(keys.cmd_controller_all(svc.rig_id), self._on_sample)
             svc.add_input(self)
         self._thread = threading.Thread(target=self._run, name="sim_rig:commands", daemon=True)
         self._thread.start()
@@ -131,23 +136,23 @@ class ControllerPort:
         """Zenoh's thread: copy and hand over, nothing more (a slow callback throttles the bus)."""
         n = len(sample.payload)
         data = sample.payload.to_bytes()[:codec.MAX_PAYLOAD_BYTES[pb.ControllerCommand] + 1]
-        self.submit_payload(data, n)
+        self.submit_payload(data, str(sample.key_expr), n)
 
-    def submit_payload(self, data: bytes, n_bytes: int | None = None) -> None:
-        """One payload as it arrived (thread-safe). Past INTAKE_CAPACITY waiting payloads the
-        command is tallied as overload at once (answered in the next overload report)."""
+    def submit_payload(self, data: bytes, key: str, n_bytes: int | None = None) -> None:
+        """One payload as it arrived on command key `key` (thread-safe). Past INTAKE_CAPACITY waiting
+        payloads the command is tallied as overload at once (answered in the next overload report)."""
         n = len(data) if n_bytes is None else n_bytes
+        sender = keys.cmd_controller_issuer(key)
         with self._intake_lock:
             self.counts["commands_received"] += 1
             if len(self._intake) < INTAKE_CAPACITY:
-                self._intake.append((data, n))
+                self._intake.append((data, n, sender))
                 full = False
             else:
                 self.counts["commands_intake_full"] += 1
                 full = True
         if full:
-            cid, issuer = peek_identity(data)
-            self._tally_overload(cid, issuer)
+            self._tally_overload(peek_identity(data)[0], sender)
         self._wake.set()
 
     def _run(self) -> None:
@@ -159,9 +164,9 @@ class ControllerPort:
                 with self._intake_lock:
                     if not self._intake:
                         break
-                    data, n = self._intake.popleft()
+                    data, n, sender = self._intake.popleft()
                 try:
-                    self._take(data, n)
+                    self._take(data, n, sender)
                 except Exception as e:  # a bug here must not silence the port
                     self._rlog.log(logging.ERROR, "intake", "command intake failed: %r", e)
             now = self.clock()
@@ -169,29 +174,38 @@ class ControllerPort:
                 next_report = now + REPORT_PERIOD_S
                 self._report()
 
-    def _take(self, data: bytes, n: int) -> None:
+    def _take(self, data: bytes, n: int, sender: str) -> None:
+        """One payload from `sender` (its key's last chunk): every answer goes to the sender, so that a
+        command claiming another's issuer can neither act nor draw an answer addressed to that other."""
         limit = codec.MAX_PAYLOAD_BYTES[pb.ControllerCommand]
         try:
             if n > limit:
                 raise codec.DecodeError(f"ControllerCommand: payload of {n} bytes exceeds limit {limit}")
             cmd = codec.decode(pb.ControllerCommand, data, rig_id=self.svc.rig_id)
         except codec.DecodeError as e:
-            cid, issuer = peek_identity(data)
+            cid = peek_identity(data)[0]
             reason = f"rejected: does not decode: {e}"
-            if answerable(cid, issuer):
-                self._answer(cid, issuer, reason)
+            if answerable(cid, sender):
+                self._answer(cid, sender, reason)
             else:
                 self._count_unreadable(str(e))
             return
         problem = identity_problem(cmd.command_id, cmd.issuer)
+        spoofed = problem is None and cmd.issuer != sender
+        if spoofed:
+            with self._intake_lock:
+                self.counts["commands_wrong_issuer"] += 1
+            problem = (f"rejected: issuer {cmd.issuer} is not the sender {escape(sender, IDENT_MAX_CHARS)} (a commander "
+                       "puts on its own key, cmd/controller/<issuer>)")
         if problem is not None:
-            if answerable(cmd.command_id, cmd.issuer):
-                self._answer(cmd.command_id, cmd.issuer, problem)
-            else:
+            if not answerable(cmd.command_id, sender):
                 self._count_unreadable(problem)
+            elif self._answer(cmd.command_id, sender, problem) and spoofed:
+                self.event(pb.EVENT_KIND_COMMAND_REJECTED, pb.SEVERITY_WARNING, self._now_s,
+                           f"{escape(cmd.command_id)} from {escape(sender)}: {problem}")
             return
         if not self._bucket.take(self.clock()):
-            self._tally_overload(cmd.command_id, cmd.issuer)
+            self._tally_overload(cmd.command_id, sender)
             return
         try:
             self._queue.put_nowait(cmd)
@@ -201,15 +215,16 @@ class ControllerPort:
             self.svc.count("commands_rejected")
             self._rlog.warning("queue-full", "command %s from %s: %s", cmd.command_id, cmd.issuer, reason)
 
-    def _answer(self, command_id: str, issuer: str, reason: str) -> None:
-        """A rejection at the intake, paid from the ack budget (else tallied as overload)."""
+    def _answer(self, command_id: str, issuer: str, reason: str) -> bool:
+        """A rejection at the intake, paid from the ack budget (else tallied as overload: False)."""
         if not self._bucket.take(self.clock()):
             self._tally_overload(command_id, issuer)
-            return
+            return False
         reason = reason[:REASON_MAX_CHARS]
         self._send_ack(command_id, issuer, False, reason, self._now_s, 0.0)
         self.svc.count("commands_rejected")
         self._rlog.warning("intake-rejected", "command %s from %s: %s", command_id, issuer, reason)
+        return True
 
     def _tally_overload(self, command_id: str | None, issuer: str | None) -> None:
         with self._intake_lock:

@@ -13,7 +13,9 @@ from bus.subscriber import RateLimitedLogger, SequenceTracker
 
 def test_keys_are_namespaced_per_rig():
     assert keys.raw("paper-rig") == "ambguard/paper-rig/raw"
-    assert keys.cmd_controller("r1") == "ambguard/r1/cmd/controller"
+    assert keys.cmd_controller("r1", "relevitate") == "ambguard/r1/cmd/controller/relevitate"
+    assert keys.cmd_controller_all("r1") == registry.TOPICS["cmd_controller"].key("r1") == "ambguard/r1/cmd/controller/*"
+    assert keys.cmd_controller_issuer(keys.cmd_controller("r1", "operator")) == "operator"
     assert keys.ack_controller("r1") == "ambguard/r1/ack/controller"
     assert keys.health_token("r1", "daq") == "ambguard/r1/health/daq"
     assert keys.health_stats("r1", "daq") == "ambguard/r1/health/daq/stats"
@@ -23,6 +25,22 @@ def test_keys_are_namespaced_per_rig():
 def test_bad_rig_ids_are_rejected(bad):
     with pytest.raises(ValueError, match="invalid rig id"):
         keys.raw(bad)
+
+
+@pytest.mark.parametrize("bad", ["", "a/b", "*", "**", "$x", "a:b", "-x", "x" * 65])
+def test_a_command_key_names_one_valid_issuer(bad):
+    # the issuer is the key's last chunk (the controller checks the payload's against it): one chunk, no wildcard
+    with pytest.raises(ValueError, match="invalid issuer"):
+        keys.cmd_controller("r1", bad)
+
+
+def test_relevitate_refuses_an_issuer_that_cannot_name_its_command_key():
+    from relevitate.settings import Settings
+    from rigconfig import load_rig
+
+    assert Settings.from_rig(load_rig()).issuer == "relevitate"
+    with pytest.raises(ValueError, match="relevitate settings: issuer: invalid issuer"):
+        Settings.from_rig(load_rig(), issuer="relevitate/2")
 
 
 def test_registry_covers_every_message_type_and_raw_rate():

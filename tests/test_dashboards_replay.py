@@ -99,12 +99,12 @@ def with_controller_traffic(src: Path, dst: Path) -> Path:
                                        pb.PsscAxis(axis=a, amplitude_a=amp, phase_rad=0.5 * k) for a in codec.AMB_AXES]))
         ack = pb.CommandAck(header=codec.make_header(rid, seq, t, "sim_rig"), command_id=f"p{k}", issuer="relevitate",
                             accepted=True, controller_time_s=t, expires_at_s=t + ttl)
-        extra += [(t, keys.cmd_controller(rid), cmd), (t, keys.ack_controller(rid), ack)]
+        extra += [(t, keys.cmd_controller(rid, "relevitate"), cmd), (t, keys.ack_controller(rid), ack)]
     bad = pb.ControllerCommand(header=codec.make_header(rid, 9, t_a + 0.05, "relevitate"), command_id="bad",
                                issuer="relevitate", ttl_s=9.0, smc=pb.SmcCommand(enabled=True, epsilon=10.0))
     nack = pb.CommandAck(header=codec.make_header(rid, 9, t_a + 0.05, "sim_rig"), command_id="bad", issuer="relevitate",
                          accepted=False, reason="ttl_s 9 exceeds relevitation.max_command_ttl_s 5", controller_time_s=t_a + 0.05)
-    extra += [(t_a + 0.05, keys.cmd_controller(rid), bad), (t_a + 0.05, keys.ack_controller(rid), nack)]
+    extra += [(t_a + 0.05, keys.cmd_controller(rid, "relevitate"), bad), (t_a + 0.05, keys.ack_controller(rid), nack)]
     for k, (dt, on) in enumerate(((0.15, True), (0.18, False))):  # SMC on, then off by command
         t = t_a + dt
         cmd = pb.ControllerCommand(header=codec.make_header(rid, 20 + k, t, "relevitate"), command_id=f"s{k}",
@@ -112,7 +112,7 @@ def with_controller_traffic(src: Path, dst: Path) -> Path:
                                    smc=pb.SmcCommand(enabled=on, epsilon=RIG.relevitation.smc_epsilon_per_s))
         ack = pb.CommandAck(header=codec.make_header(rid, 20 + k, t, "sim_rig"), command_id=f"s{k}", issuer="relevitate",
                             accepted=True, controller_time_s=t, expires_at_s=t + ttl)
-        extra += [(t, keys.cmd_controller(rid), cmd), (t, keys.ack_controller(rid), ack)]
+        extra += [(t, keys.cmd_controller(rid, "relevitate"), cmd), (t, keys.ack_controller(rid), ack)]
     first = min(log_at)
     for i in range(2):
         t = first + 0.5 + i

@@ -2,9 +2,10 @@
 process on loopback Zenoh (ambguard.topology.Launch): rig (pace 1) -> daq -> record, monitor, relevitate,
 view (--save).
 
-The keys come from the grant table (ambguard.router.GRANTS: each identity's `put` topics and its services'
-Health), grouped by topic. Hypothesis draws payloads from a real message of the topic (captured from the
-bus, or for commands a cancel-all and its ack; for a topic quiet in this run, one of its type from another):
+The keys come from the grant table (ambguard.router.GRANTS: each identity's `put` topics, on its own key where a
+topic has one per sender, cmd/controller/<role>, and its services' Health), grouped by topic. Hypothesis draws
+payloads from a real message of the topic (captured from the bus, or for commands a cancel-all and its ack; for a
+topic quiet in this run, one of its type from another):
 random bytes, bit flips, truncations, splices, and well-formed messages with a field set to a hostile value
 (NaN, huge, empty, long strings, unknown enum values). Each group is put for GROUP_S at the highest rate this
 process manages. Afterwards:
@@ -53,9 +54,9 @@ REJECTED = {"sim_rig": "commands_rejected", "daq": "raw_decode_errors", "record"
 def writable_keys() -> dict[str, list[str]]:
     """Key group (registry topic name, or 'health') -> every key of this rig some identity may put on."""
     groups: dict[str, set[str]] = {}
-    for g in acl.GRANTS.values():
+    for ident, g in acl.GRANTS.items():
         for t in g.put:
-            groups.setdefault(t, set()).add(acl.topic_key(t, RIG_ID))
+            groups.setdefault(t, set()).add(acl.topic_key(t, RIG_ID, ident))
         for s in g.services:
             groups.setdefault(acl.HEALTH, set()).add(acl.stats_key(s, RIG_ID))
     return {k: sorted(v) for k, v in groups.items()}
@@ -261,7 +262,7 @@ def fuzzed(tmp_path_factory):
                         (v for g, v in watch.seeds.items() if g in groups and msg_type(g) is msg_type(group)), None)
 
             def seeded():
-                run.session.put(keys.cmd_controller(RIG_ID), cmd)
+                run.session.put(keys.cmd_controller(RIG_ID, "fuzz"), cmd)
                 return all(seed_of(g) is not None for g in groups)
             assert wait_for(seeded, 90, poll_s=0.5), [g for g in groups if seed_of(g) is None]
             watch.capture = False

@@ -1,7 +1,8 @@
 """The controller's command port against hostile and careless senders, over real Zenoh sessions on
-loopback: every command that names itself is answered, what does not is counted and raised as an
-event, a flood is answered as overload within a bounded ack rate, a peer's strings cannot forge a
-log line; and two shocks due in one block both reach the (real) simulator."""
+loopback: every command that names itself is answered, to the sender its key names, what does not is
+counted and raised as an event, a command claiming another issuer than its key's is refused and
+applies nothing, a flood is answered as overload within a bounded ack rate, a peer's strings cannot
+forge a log line; and two shocks due in one block both reach the (real) simulator."""
 
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ class Port:
         self._lock = threading.Lock()
         self._subs = [b.declare_subscriber(keys.ack_controller(RIG.rig_id), self._on_ack),
                       b.declare_subscriber(keys.events(RIG.rig_id), self._on_event)]
-        self.pub = Publisher(b, keys.cmd_controller(RIG.rig_id), pb.ControllerCommand)
+        self.pub = Publisher(b, keys.cmd_controller(RIG.rig_id, "relevitate"), pb.ControllerCommand)  # the sender
         self.now_s = 0.0
         self._stop = threading.Event()
 
@@ -83,7 +84,8 @@ class Port:
 
 
 def _hostile_payloads(p: Port) -> tuple[dict[str, bytes], set[str]]:
-    """(payload by command id or label, labels of those that carry no answerable id and issuer)."""
+    """(payload by command id or label, labels of those that carry no readable command id). The sender is the
+    key's (relevitate): a payload without an issuer, or with one too long, is still answered to it."""
     rng = random.Random(7)
     schema99 = p.cmd("schema-99")
     schema99.header.schema_version = 99
@@ -107,15 +109,16 @@ def _hostile_payloads(p: Port) -> tuple[dict[str, bytes], set[str]]:
                                             kind=pb.EVENT_KIND_SHOCK)),
         "no-issuer": p.cmd("no-issuer", issuer="").SerializeToString(),
         "bad-utf8-id": p.cmd("IIII").SerializeToString().replace(b"IIII", b"\xff\xfe\xfd\xfc"),
-        "huge-issuer": pb.ControllerCommand(header=codec.make_header(RIG.rig_id, 1, 0.0, "t"), command_id="huge",
+        "huge-issuer": pb.ControllerCommand(header=codec.make_header(RIG.rig_id, 1, 0.0, "t"), command_id="huge-issuer",
                                             issuer="i" * 3900, ttl_s=TTL_S,
                                             smc=pb.SmcCommand(enabled=True, epsilon=1.0)).SerializeToString(),
     }
-    return payloads, {"random", "empty", "other-type", "no-issuer", "bad-utf8-id", "huge-issuer"}
+    return payloads, {"random", "empty", "other-type", "bad-utf8-id"}
 
 
 def test_every_command_that_names_itself_is_answered_and_the_rest_raise_an_event(sessions):
-    # Before: none of these 15 payloads got an ack; only `decode_errors` counted them.
+    # Before: none of these 15 payloads got an ack; only `decode_errors` counted them. Before the key per
+    # commander, "no-issuer" and "huge-issuer" had no sender to answer either.
     a, b = sessions
     with Port(a, b) as p:
         payloads, unanswerable = _hostile_payloads(p)
@@ -135,6 +138,8 @@ def test_every_command_that_names_itself_is_answered_and_the_rest_raise_an_event
     assert set(by_id) == answerable  # nothing invented, nothing for the unanswerable
     for cid in answerable:
         assert not by_id[cid].accepted and by_id[cid].reason.startswith("rejected"), by_id[cid]
+        assert by_id[cid].issuer == "relevitate"  # the key's sender, whatever the payload says
+    assert "issuer empty" in by_id["no-issuer"].reason and "issuer must be 1-64" in by_id["huge-issuer"].reason
     assert "exceeds limit" in by_id["too-big"].reason and "schema version" in by_id["schema-99"].reason
     assert "ttl_s" in by_id["ttl-zero"].reason and "no body" in by_id["no-body"].reason
     rejected = [e for e in events if e.kind == pb.EVENT_KIND_COMMAND_REJECTED and "readable" in e.text]
@@ -186,12 +191,12 @@ def test_a_peer_cannot_forge_a_log_line_nor_pass_an_overlong_identity(sessions, 
         p.pub.put(p.cmd(forged, ttl=99.0))  # rejected twice over: its id and its TTL
         p.pub.put_bytes(p.cmd("long-issuer", issuer="i" * 3900).SerializeToString())
         p.pub.put(p.cmd("ok-1"))
-        assert wait_for(lambda: {"ok-1", forged} <= {x.command_id for x in p.snapshot()[0]}, 10.0)
-        assert wait_for(lambda: any("readable" in e.text for e in p.snapshot()[1]), 5.0)
+        assert wait_for(lambda: {"ok-1", "long-issuer", forged} <= {x.command_id for x in p.snapshot()[0]}, 10.0)
         acks, _ = p.snapshot()
     by_id = {x.command_id: x for x in acks}
     assert not by_id[forged].accepted and "characters" in by_id[forged].reason
-    assert by_id["ok-1"].accepted and "long-issuer" not in by_id  # answered in aggregate, never accepted
+    assert by_id["ok-1"].accepted
+    assert not by_id["long-issuer"].accepted and "(got 3900 characters)" in by_id["long-issuer"].reason
     for rec in caplog.records:
         line = rec.getMessage()
         assert "\n" not in line and "\r" not in line, line

@@ -16,13 +16,13 @@ from helpers import Inbox, wait_for
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from rigconfig import load_rig, rig_text
 from bus import ambguard_pb2 as pb
 from bus import codec, keys, session
 from bus.session import Publisher
 from bus.subscriber import Subscriber
 from daq import synthetic
 from daq.calibration import Calibration
+from rigconfig import load_rig, rig_text
 
 REPO = Path(__file__).resolve().parents[1]
 RIG = load_rig()
@@ -60,7 +60,7 @@ def test_recorder_writes_every_block_once_with_schemas_and_rig_config(tmp_path):
     try:
         rig = synthetic.SyntheticRig(s, rig_id, CAL)
         ev_pub = Publisher(s, keys.events(rig_id), pb.Event)
-        cmd_pub = Publisher(s, keys.cmd_controller(rig_id), pb.ControllerCommand)
+        cmd_pub = Publisher(s, keys.cmd_controller(rig_id, "relevitate"), pb.ControllerCommand)
         ack_pub = Publisher(s, keys.ack_controller(rig_id), pb.CommandAck)
         for p in (rig.raw_pub, rig.truth_pub, ev_pub, cmd_pub, ack_pub):
             wait_matching(p)
@@ -106,7 +106,7 @@ def test_recorder_writes_every_block_once_with_schemas_and_rig_config(tmp_path):
     assert sorted(raw_seqs) == sent  # every sequence number exactly once
     assert [m.header.sequence for m in by_topic[keys.truth(rig_id)]] == sent
     assert by_topic[keys.events(rig_id)][0].kind == pb.EVENT_KIND_CONTACT_START
-    assert by_topic[keys.cmd_controller(rig_id)][0].command_id == "c1"
+    assert by_topic[keys.cmd_controller(rig_id, "relevitate")][0].command_id == "c1"  # its channel: the commander's key
     assert any(t.startswith(f"ambguard/{rig_id}/health/record") for t in by_topic)
     assert attach["rig.yaml"].decode() == rig_text(RIG)
     assert json.loads(attach["calibration.json"])["sensitivity_v_per_m"] == RIG.sensors.sensitivity_v_per_m

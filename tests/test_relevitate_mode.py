@@ -47,7 +47,7 @@ class Bus:
         sup = Supervisor(Settings.from_rig(RIG, methods=("smc",), max_attempts=1, ack_timeout_s=5.0))
         self.node = RelevitateNode(self.svc, RIG, sup, stale_s=30.0)
         self.commands, self.events = Inbox(), Inbox()
-        self.subs = [Subscriber(self.s_test, keys.cmd_controller(RIG_ID), pb.ControllerCommand, self.commands,
+        self.subs = [Subscriber(self.s_test, keys.cmd_controller_all(RIG_ID), pb.ControllerCommand, self.commands,
                                 rig_id=RIG_ID),
                      Subscriber(self.s_test, keys.events(RIG_ID), pb.Event, self.events, rig_id=RIG_ID)]
         self.status_pub = Publisher(self.s_test, keys.status(RIG_ID), pb.MonitorStatus)

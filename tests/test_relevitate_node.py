@@ -118,7 +118,7 @@ def chain(tmp_path_factory):
         truth, events = Truth(), Events()
         subs = [Subscriber(run.session, keys.truth(RIG_ID), pb.TruthBlock, truth, rig_id=RIG_ID),
                 Subscriber(run.session, keys.events(RIG_ID), pb.Event, events, rig_id=RIG_ID)]
-        pub = Publisher(run.session, keys.cmd_controller(RIG_ID), pb.ControllerCommand)
+        pub = Publisher(run.session, keys.cmd_controller(RIG_ID, "test"), pb.ControllerCommand)  # _shock's issuer
         try:
             yield run, truth, events, pub
         finally:

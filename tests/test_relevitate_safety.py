@@ -122,13 +122,13 @@ class Chain:
     def _start(self, s_rig, s_daq, s_mon, s_rel, s_test) -> None:
         # the listener first, so it misses nothing
         self.commands, self.acks, self.events, self.truth = Inbox(), Inbox(), Inbox(), Truth()
-        for key, typ, h in ((keys.cmd_controller(RIG_ID), pb.ControllerCommand, self.commands),
+        for key, typ, h in ((keys.cmd_controller_all(RIG_ID), pb.ControllerCommand, self.commands),
                             (keys.ack_controller(RIG_ID), pb.CommandAck, self.acks),
                             (keys.events(RIG_ID), pb.Event, self.events),
                             (keys.truth(RIG_ID), pb.TruthBlock, self.truth)):
             sub = Subscriber(s_test, key, typ, h, rig_id=RIG_ID)
             self.closers.append(sub.close)
-        self.pub = Publisher(s_test, keys.cmd_controller(RIG_ID), pb.ControllerCommand)
+        self.pub = Publisher(s_test, keys.cmd_controller(RIG_ID, "test"), pb.ControllerCommand)  # the shocks' issuer
         self.closers.append(self.pub.close)
         # relevitate
         svc = self._service(s_rel, "relevitate")
@@ -155,8 +155,8 @@ class Chain:
         # every route in place before the first block: each publisher's session sees its subscribers
         for session, ks in ((s_rig, (keys.raw(RIG_ID), keys.truth(RIG_ID), keys.ack_controller(RIG_ID))),
                             (s_daq, (keys.frames(RIG_ID),)), (s_mon, (keys.status(RIG_ID), keys.events(RIG_ID))),
-                            (s_rel, (keys.cmd_controller(RIG_ID), keys.events(RIG_ID))),
-                            (s_test, (keys.cmd_controller(RIG_ID),))):
+                            (s_rel, (keys.cmd_controller(RIG_ID, "relevitate"), keys.events(RIG_ID))),
+                            (s_test, (keys.cmd_controller(RIG_ID, "test"),))):
             assert wait_subscribed(session, *ks, timeout_s=20), f"no route for {ks}"
         th = threading.Thread(target=rig_node.serve, args=(svc, self.sim, book, self.port, RIG_ID, 1.0,
                                                            codec.DEFAULT_BLOCK_SAMPLES, None), daemon=True)

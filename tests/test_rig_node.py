@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from helpers import wait_matching, wait_subscribed
 
-from rigconfig import load_rig
 from bus import ambguard_pb2 as pb
 from bus import codec, keys
 from bus.service import Service
 from bus.session import Publisher
 from bus.subscriber import Subscriber
+from rigconfig import load_rig
 from sim_rig.commands import CommandBook, Limits
 from sim_rig.node import ControllerPort, serve, warm_up
 from sim_rig.simulator import Simulator
@@ -100,7 +100,7 @@ def test_commands_beyond_limits_rejected_and_pssc_lapses_within_its_ttl(sessions
     a, b = sessions
     ack_sub, ack_q = _collect(b, keys.ack_controller(RIG.rig_id), pb.CommandAck)
     truth_sub, truth_q = _collect(b, keys.truth(RIG.rig_id), pb.TruthBlock)
-    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id), pb.ControllerCommand)
+    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id, "relevitate"), pb.ControllerCommand)
     assert wait_subscribed(a, keys.ack_controller(RIG.rig_id), keys.truth(RIG.rig_id)), "no route to the subscribers"
     ttl = 0.25
     with RigThread(a, pace=2.0, duration_s=3.0):
@@ -130,7 +130,7 @@ def test_commands_beyond_limits_rejected_and_pssc_lapses_within_its_ttl(sessions
 def test_shock_refused_by_a_non_simulated_controller(sessions):
     a, b = sessions
     ack_sub, ack_q = _collect(b, keys.ack_controller(RIG.rig_id), pb.CommandAck)
-    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id), pb.ControllerCommand)
+    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id, "relevitate"), pb.ControllerCommand)
     assert wait_subscribed(a, keys.ack_controller(RIG.rig_id)), "no route to the ack subscriber"
     with RigThread(a, simulated=False, pace=2.0, duration_s=2.0):
         assert wait_matching(cmd_pub), "the controller port never subscribed to commands"
@@ -139,6 +139,43 @@ def test_shock_refused_by_a_non_simulated_controller(sessions):
     assert acks and not acks[0].accepted and acks[0].reason.startswith("refused")
     ack_sub.close()
     cmd_pub.close()
+
+
+def test_a_command_claiming_another_issuer_is_refused_and_applies_nothing(sessions):
+    """On the operator's key a 0.3 A PSSC claims issuer relevitate: refused with the reason, answered to the
+    operator (the sender its key names), raised as COMMAND_REJECTED, and no PSSC current in the simulator's
+    truth over its would-be TTL; the operator's own command after it is accepted (the port was listening)."""
+    a, b = sessions
+    rig_id = RIG.rig_id
+    ack_sub, ack_q = _collect(b, keys.ack_controller(rig_id), pb.CommandAck)
+    ev_sub, ev_q = _collect(b, keys.events(rig_id), pb.Event)
+    truth_sub, truth_q = _collect(b, keys.truth(rig_id), pb.TruthBlock)
+    cmd_pub = Publisher(b, keys.cmd_controller(rig_id, "operator"), pb.ControllerCommand)
+    assert wait_subscribed(a, keys.ack_controller(rig_id), keys.events(rig_id), keys.truth(rig_id)), "no routes"
+    ttl = 0.25
+    with RigThread(a, pace=2.0, duration_s=2.0) as rig:
+        assert wait_matching(cmd_pub), "the controller port never subscribed to commands"
+        cmd_pub.put(_cmd("spoof", ttl, _pssc(0.3), issuer="relevitate"))
+        cmd_pub.put(_cmd("own", ttl, {"cancel_all": pb.CancelAll()}, issuer="operator"))
+        acks = _drain(ack_q, lambda o: len(o) >= 2)
+        truths = _drain(truth_q, lambda o: bool(o) and o[-1].header.source_time_s > acks[-1].controller_time_s + 2 * ttl)
+        events = _drain(ev_q, lambda o: any(e.kind == pb.EVENT_KIND_COMMAND_REJECTED for e in o), 5.0)
+        counters = rig.port.counters()
+    by_id = {m.command_id: m for m in acks}
+    spoof = by_id["spoof"]
+    assert (spoof.issuer, spoof.accepted) == ("operator", False)
+    assert spoof.reason == ("rejected: issuer relevitate is not the sender operator (a commander puts on its own key, "
+                            "cmd/controller/<issuer>)")
+    assert (by_id["own"].issuer, by_id["own"].accepted) == ("operator", True)
+    rejected = [e for e in events if e.kind == pb.EVENT_KIND_COMMAND_REJECTED]
+    assert len(rejected) == 1 and rejected[0].text.startswith("spoof from operator: rejected: issuer relevitate")
+    assert counters["commands_wrong_issuer"] == 1 and counters["commands_received"] == 2
+    names = list(truths[0].channel_names)
+    arr = np.concatenate([codec.block_array(m) for m in truths], axis=1)
+    pssc_rows = [names.index(f"pssc_{ax}") for ax in RIG.axis_names]
+    assert arr.shape[1] >= 2 * ttl / TS and np.all(arr[pssc_rows] == 0.0)  # no compensation, on any axis
+    for s in (ack_sub, ev_sub, truth_sub, cmd_pub):
+        s.close()
 
 
 def test_warm_up_leaves_the_simulation_exactly_where_it_was():
@@ -240,7 +277,7 @@ def test_a_command_flood_is_refused_beyond_the_queue_bound_and_every_command_ans
 
     a, b = sessions
     ack_sub, ack_q = _collect(b, keys.ack_controller(RIG.rig_id), pb.CommandAck)
-    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id), pb.ControllerCommand)
+    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id, "relevitate"), pb.ControllerCommand)
     svc = Service(a, RIG.rig_id, "sim_rig")
     with svc:
         port = ControllerPort(svc, CommandBook(Limits.from_rig(RIG), simulated=True))

@@ -84,6 +84,28 @@ def test_every_topic_has_an_owner_and_a_reader():
             acl.topic_key(t)  # every name in the table is a topic
 
 
+def _command_puts(ac: dict) -> dict[str, list[str]]:
+    """Policy id -> the command keys its put rules name."""
+    rules = {r["id"]: r for r in ac["rules"]}
+    return {p["id"]: [k for rid in p["rules"] if rules[rid]["messages"] == ["put"] and rules[rid]["flows"] == ["ingress"]
+                      for k in rules[rid]["key_exprs"] if "/cmd/controller" in k] for p in ac["policies"]}
+
+
+def test_each_commander_may_put_on_its_own_command_key_only():
+    """The issuer is bound to the identity: relevitate puts on cmd/controller/relevitate, operator on
+    cmd/controller/operator, nobody else on any; in a fleet rig-01.relevitate on rig-01's only. The
+    controller (and the recorder, the view) subscribe to every commander's key, cmd/controller/*."""
+    single = _command_puts(acl.access_control(rig="paper-rig"))
+    assert single == {i: ([keys.cmd_controller("paper-rig", i)] if i in ("relevitate", "operator") else [])
+                      for i in acl.IDENTITIES}
+    fleet = _command_puts(acl.access_control(rigs=["rig-01", "rig-02"]))
+    assert {i: k for i, k in fleet.items() if k} == {
+        "operator": ["ambguard/*/cmd/controller/operator"],
+        "rig-01.relevitate": [keys.cmd_controller("rig-01", "relevitate")],
+        "rig-02.relevitate": [keys.cmd_controller("rig-02", "relevitate")]}
+    assert acl.topic_key("cmd_controller", "paper-rig") == keys.cmd_controller_all("paper-rig")
+
+
 def test_services_health_names_are_their_bus_service_names():
     from daq.node import SERVICE as DAQ
     from daq.record_cli import SERVICE as RECORD
@@ -122,7 +144,7 @@ def test_services_health_and_config_keys_are_the_bus_ones():
 def test_acl_keys_are_per_rig_when_asked():
     rules = acl.access_control(rig="paper-rig")["rules"]
     put = next(r for r in rules if r["id"] == "relevitate-put")
-    assert put["key_exprs"][0] == keys.cmd_controller("paper-rig")
+    assert put["key_exprs"][0] == keys.cmd_controller("paper-rig", "relevitate")
     with pytest.raises(ValueError, match="rig id"):
         acl.access_control(rig="a/b")
 

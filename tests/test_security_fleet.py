@@ -119,22 +119,27 @@ def test_a_rig_cannot_put_raw_for_another_rig_nor_a_daq_read_another_rigs_raw(fl
 
 
 def test_a_rigs_supervisor_commands_its_own_controller_only_and_the_operator_both(fleet_router):
-    """rig-01.relevitate's command on rig-02's controller key never arrives; the operator's tool (fleet-wide)
-    reaches both controllers."""
+    """rig-01.relevitate's command on rig-02's controller key never arrives, nor its command on rig-01's
+    operator key; the operator's tool (fleet-wide) reaches both controllers on its own key, and not on
+    relevitate's. Each controller listens on every commander's key of its rig (cmd/controller/*)."""
     cmd = _keys("cmd_controller")
+    rel = {rig: keys.cmd_controller(rig, "relevitate") for rig in RIGS}
+    op = {rig: keys.cmd_controller(rig, "operator") for rig in RIGS}
     ctl1 = Listener(fleet_router.connect("rig-01.rig"), cmd["rig-01"])
     ctl2 = Listener(fleet_router.connect("rig-02.rig"), cmd["rig-02"])
     sup1, operator = fleet_router.connect("rig-01.relevitate"), fleet_router.connect("operator")
-    assert all(_wait_route(s, k) for s in (sup1, operator) for k in cmd.values())
+    assert all(_wait_route(s, k) for s in (sup1, operator) for k in (*rel.values(), *op.values()))
     for i in range(10):
-        _put(sup1, cmd["rig-02"], f"rig-01.relevitate to rig-02 {i}".encode())
-    _put(sup1, cmd["rig-01"], b"rig-01.relevitate to rig-01")
-    _put(operator, cmd["rig-01"], b"operator to rig-01")
-    _put(operator, cmd["rig-02"], b"operator to rig-02")
+        _put(sup1, rel["rig-02"], f"rig-01.relevitate to rig-02 {i}".encode())
+        _put(sup1, op["rig-01"], f"rig-01.relevitate as operator {i}".encode())
+        _put(operator, rel["rig-01"], f"operator as relevitate {i}".encode())
+    _put(sup1, rel["rig-01"], b"rig-01.relevitate to rig-01")
+    _put(operator, op["rig-01"], b"operator to rig-01")
+    _put(operator, op["rig-02"], b"operator to rig-02")
     assert wait_for(lambda: len(ctl1.payloads()) >= 2 and len(ctl2.payloads()) >= 1, 10.0)
     time.sleep(SETTLE_S)
-    assert sorted(ctl1.payloads()) == [b"operator to rig-01", b"rig-01.relevitate to rig-01"]
-    assert ctl2.payloads() == [b"operator to rig-02"]
+    assert sorted(ctl1.got) == [(op["rig-01"], b"operator to rig-01"), (rel["rig-01"], b"rig-01.relevitate to rig-01")]
+    assert ctl2.got == [(op["rig-02"], b"operator to rig-02")]
 
 
 def test_the_every_rig_daq_identity_is_nobody_on_a_fleets_router(fleet_dir):

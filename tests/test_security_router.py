@@ -33,7 +33,8 @@ REPO = Path(__file__).resolve().parents[1]
 ZENOH = REPO / "deploy" / "zenoh"
 RIG = load_rig()
 RIG_ID = RIG.rig_id
-CMD = keys.cmd_controller(RIG_ID)
+CMD = keys.cmd_controller_all(RIG_ID)  # what the controller subscribes to: every commander's key
+REL_CMD, OP_CMD = keys.cmd_controller(RIG_ID, "relevitate"), keys.cmd_controller(RIG_ID, "operator")
 SETTLE_S = 0.3  # after the permitted marker arrived: the denied messages before it had the same path and time
 # The brief's finding: a 4.3 A (the rig's bias current, paper §2.1) 100 ms (SHOCK_MAX_DURATION_S) shock.
 SHOCK = pb.ShockCommand(amplitude_a=4.3, duration_s=0.1)
@@ -161,37 +162,47 @@ def _wait_route(session: zenoh.Session, key: str, timeout_s: float = 10.0) -> bo
 # -- the controller ----------------------------------------------------------------------------
 
 
-def test_only_relevitate_and_operator_can_command_the_controller(tls_router):
-    """Every identity puts a shock claiming issuer `relevitate` on cmd/controller; the rig (the trusted
-    listener) gets only relevitate's and operator's. The others' puts are sent (each knows the rig's
-    subscription), and the router's ingress rule drops them."""
+def test_each_commander_can_command_the_controller_on_its_own_key_only(tls_router):
+    """Every identity puts 20 shocks on relevitate's command key and 20 on operator's, each claiming the key's
+    issuer; the rig (the trusted listener, on cmd/controller/*) gets relevitate's on relevitate's key and
+    operator's on operator's, nothing else: the operator's tool cannot put on relevitate's key, nor
+    relevitate on the operator's. The others' puts are sent (each knows the rig's subscription), and the
+    router's ingress rule drops them."""
     rig = tls_router.connect("rig")
     listener = Listener(rig, CMD)
     senders = {ident: tls_router.connect(ident) for ident in acl.IDENTITIES if ident != "rig"}
     senders["rig"] = tls_router.connect("rig")  # the rig's own identity may not command itself either
     for ident, s in senders.items():
-        assert _wait_route(s, CMD), f"{ident} was never told of the rig's subscription"
+        assert _wait_route(s, REL_CMD) and _wait_route(s, OP_CMD), f"{ident} was never told of the rig's subscription"
     for ident, s in senders.items():
-        for i in range(20):
-            _put(s, CMD, _command(f"{ident}-{i}", "relevitate"))
+        for key, issuer in ((REL_CMD, "relevitate"), (OP_CMD, "operator")):
+            for i in range(20):
+                _put(s, key, _command(f"{ident}-{issuer}-{i}", issuer))
     marker = _command("marker", "relevitate")
-    _put(senders["relevitate"], CMD, marker)
-    assert wait_for(lambda: marker in listener.payloads(), 10.0), "the permitted command never reached the rig"
+    _put(senders["relevitate"], REL_CMD, marker)
+    assert wait_for(lambda: (REL_CMD, marker) in listener.got, 10.0), "the permitted command never reached the rig"
 
-    def by_sender() -> dict[str, int]:
-        ids = [codec.decode(pb.ControllerCommand, p, rig_id=RIG_ID).command_id for p in listener.payloads()]
-        return {ident: sum(i.rsplit("-", 1)[0] == ident for i in ids) for ident in senders}
+    def by_sender_and_key() -> dict[tuple[str, str], int]:
+        out: dict[tuple[str, str], int] = {}
+        with listener._lock:
+            got = list(listener.got)
+        for key, p in got:
+            cid = codec.decode(pb.ControllerCommand, p, rig_id=RIG_ID).command_id
+            if cid != "marker":
+                k = (cid.rsplit("-", 2)[0], keys.cmd_controller_issuer(key))
+                out[k] = out.get(k, 0) + 1
+        return out
 
-    # operator's 20 went before the marker, on its own link: wait for them too
-    assert wait_for(lambda: by_sender()["operator"] == 20, 10.0)
+    # operator's 20 on its own key went before the marker, on its own link: wait for them too
+    assert wait_for(lambda: by_sender_and_key().get(("operator", "operator")) == 20, 10.0)
     time.sleep(SETTLE_S)
-    assert by_sender() == {ident: (20 if ident in ("relevitate", "operator") else 0) for ident in senders}
+    assert by_sender_and_key() == {("relevitate", "relevitate"): 20, ("operator", "operator"): 20}
 
 
 def test_a_shock_from_an_outside_identity_is_never_seen_by_the_controller_port(tls_router):
     """The brief's finding, end to end: the rig's ControllerPort on its client session; `view` sends the
-    4.3 A / 100 ms shock as issuer `relevitate` and gets nothing in, not even a rejection; operator's
-    shock is judged and accepted (a simulated rig)."""
+    4.3 A / 100 ms shock as issuer `relevitate` on relevitate's key and gets nothing in, not even a
+    rejection; operator's shock on its own key is judged and accepted (a simulated rig)."""
     rig = tls_router.connect("rig")
     svc = Service(rig, RIG_ID, "sim_rig")
     svc.start()
@@ -200,10 +211,10 @@ def test_a_shock_from_an_outside_identity_is_never_seen_by_the_controller_port(t
     try:
         hostile, operator = tls_router.connect("view"), tls_router.connect("operator")
         acks = Listener(operator, keys.ack_controller(RIG_ID))
-        assert _wait_route(hostile, CMD) and _wait_route(operator, CMD)
+        assert _wait_route(hostile, REL_CMD) and _wait_route(operator, OP_CMD)
         for i in range(20):
-            _put(hostile, CMD, _command(f"spoof-{i}", "relevitate"))
-        _put(operator, CMD, _command("op-shock", "operator"))
+            _put(hostile, REL_CMD, _command(f"spoof-{i}", "relevitate"))
+        _put(operator, OP_CMD, _command("op-shock", "operator"))
         assert wait_for(lambda: port.counters()["commands_received"] >= 1, 10.0)
         time.sleep(SETTLE_S)
         port.poll(0.0)
@@ -217,17 +228,61 @@ def test_a_shock_from_an_outside_identity_is_never_seen_by_the_controller_port(t
         svc.stop()
 
 
+def test_the_operator_cannot_pass_for_relevitate_through_the_router(tls_router):
+    """The operator's tool writes `issuer: relevitate`: on relevitate's key the router drops it; on its own
+    key it arrives and the controller port refuses it (a rejection ack to the operator naming the reason, a
+    COMMAND_REJECTED event, nothing applied), while relevitate's own command on its key is accepted."""
+    rig = tls_router.connect("rig")
+    svc = Service(rig, RIG_ID, "sim_rig")
+    svc.start()
+    book = CommandBook(Limits.from_rig(RIG), simulated=True)
+    port = ControllerPort(svc, book)
+    try:
+        operator, relevitate = tls_router.connect("operator"), tls_router.connect("relevitate")
+        heard = Listener(operator, keys.ack_controller(RIG_ID), keys.events(RIG_ID))
+        assert _wait_route(operator, REL_CMD) and _wait_route(operator, OP_CMD) and _wait_route(relevitate, REL_CMD)
+        pssc = {"pssc": pb.PsscCommand(enabled=True, axes=[pb.PsscAxis(axis=a, amplitude_a=0.3) for a in RIG.axis_names])}
+        _put(operator, REL_CMD, _command("relevitate-1", "relevitate", **pssc))  # dropped by the router
+        _put(operator, OP_CMD, _command("relevitate-2", "relevitate", **pssc))   # arrives: refused by the port
+        _put(relevitate, REL_CMD, _command("relevitate-3", "relevitate", cancel_all=pb.CancelAll()))
+        assert wait_for(lambda: port.counters()["commands_received"] >= 2, 10.0)
+        time.sleep(SETTLE_S)
+        port.poll(0.0)
+
+        def acks() -> dict[str, pb.CommandAck]:
+            return {a.command_id: a for a in (codec.decode(pb.CommandAck, p, rig_id=RIG_ID)
+                                              for p in heard.payloads(keys.ack_controller(RIG_ID)))}
+
+        assert wait_for(lambda: {"relevitate-2", "relevitate-3"} <= set(acks()), 10.0), acks()
+        assert wait_for(lambda: heard.payloads(keys.events(RIG_ID)), 10.0)
+        time.sleep(SETTLE_S)
+        counters = port.counters()
+        got = acks()
+        events = [codec.decode(pb.Event, p, rig_id=RIG_ID) for p in heard.payloads(keys.events(RIG_ID))]
+    finally:
+        port.close()
+        svc.stop()
+    assert counters["commands_received"] == 2 and counters["commands_wrong_issuer"] == 1
+    assert set(got) == {"relevitate-2", "relevitate-3"}  # relevitate-1 never reached the rig
+    spoof = got["relevitate-2"]
+    assert (spoof.issuer, spoof.accepted) == ("operator", False)  # answered to the key's sender, not to relevitate
+    assert "issuer relevitate is not the sender operator" in spoof.reason
+    assert (got["relevitate-3"].issuer, got["relevitate-3"].accepted) == ("relevitate", True)
+    assert [(e.kind, "relevitate-2" in e.text) for e in events] == [(pb.EVENT_KIND_COMMAND_REJECTED, True)]
+    assert book.pssc is None  # the spoofed compensation was never applied
+
+
 def test_the_transport_gives_the_controller_no_trustworthy_sender_identity(tls_router):
-    """Why the ACL, not the controller, enforces who commands (deploy/README.md, limits): a sample that
+    """Why the key, not the sample, names the sender (a key per commander, deploy/README.md): a sample that
     crossed the router carries no source info unless the sender set it, and then it is what the sender
     chose, here the rig's own subscriber's id."""
     rig, relevitate = tls_router.connect("rig"), tls_router.connect("relevitate")
     got: list = []
     sub = rig.declare_subscriber(CMD, got.append)
     try:
-        assert _wait_route(relevitate, CMD)
-        _put(relevitate, CMD, _command("plain", "relevitate"))
-        relevitate.put(CMD, _command("claimed", "relevitate"), source_info=zenoh.SourceInfo(sub.id, 1))
+        assert _wait_route(relevitate, REL_CMD)
+        _put(relevitate, REL_CMD, _command("plain", "relevitate"))
+        relevitate.put(REL_CMD, _command("claimed", "relevitate"), source_info=zenoh.SourceInfo(sub.id, 1))
         assert wait_for(lambda: len(got) == 2, 10.0)
         assert got[0].source_info is None
         assert got[1].source_info.source_id.zid == rig.info.zid()  # claims to come from the receiver itself
@@ -436,11 +491,11 @@ def test_usrpwd_identities_get_the_same_grants(usrpwd_router):
     rig = usrpwd_router.connect("rig")
     listener = Listener(rig, CMD)
     daq, relevitate = usrpwd_router.connect("daq"), usrpwd_router.connect("relevitate")
-    assert _wait_route(daq, CMD) and _wait_route(relevitate, CMD)
+    assert _wait_route(daq, REL_CMD) and _wait_route(relevitate, REL_CMD)
     for i in range(20):
-        _put(daq, CMD, _command(f"daq-{i}", "relevitate"))
+        _put(daq, REL_CMD, _command(f"daq-{i}", "relevitate"))
     marker = _command("relevitate-1", "relevitate")
-    _put(relevitate, CMD, marker)
+    _put(relevitate, REL_CMD, marker)
     assert wait_for(lambda: marker in listener.payloads(), 10.0)
     time.sleep(SETTLE_S)
     assert listener.payloads() == [marker]
