@@ -1,7 +1,7 @@
 """The operator's switch of relevitate on the bus, over real Zenoh sessions (peers on loopback, scouting off).
 
 relevitate's node runs on one session with its Service; the test's session is the monitor (statuses on the status
-key), the controller's listener (every command on cmd/controller) and the operator (`set_mode_over_bus`, the
+key), the controller's listener (every command on cmd/controller/*) and the operator (`set_mode_over_bus`, the
 function behind `ambguard relevitate --set-mode`). The supervisor's method is SMC (the paper's §4.2): it needs
 neither frames nor a baseline, so a persistent contact in the statuses alone makes it command.
 
