@@ -1,4 +1,5 @@
-"""`ambguard sim …`: the paper's run-up/coast-down sweep and shock experiments on the simulated rig, optionally with the monitor (and re-levitation) in process."""
+"""`ambguard sim …`: the paper's run-up/coast-down sweep and shock experiments on the simulated rig,
+optionally with the monitor (and re-levitation) in process."""
 
 from __future__ import annotations
 

@@ -11,14 +11,16 @@ deploy/zenoh/), the router's address (`--router`), and the identity's private ke
 (LoadCredential=, read from the credentials folder `%d`; a compose secret in a container), so no other
 service's user can read it. The router stanza (`command: router`) gets `<etc>/zenoh/router.json5` and its key.
 
-systemd: a service that runs a bus Service (NOTIFYING) is `Type=notify` and tells systemd READY=1 once it
-has declared all it subscribes and publishes (bus.service.Service.ready) and WATCHDOG=1 with every Health after; `WatchdogSec` is 10 Health periods, the
-registry's rule for a topic that is no longer alive, so a service whose health loop stopped is killed and,
-with `restart: on-failure|always`, restarted. Others are `Type=simple`. Each unit runs as its own dynamic
-user (DynamicUser=, with StateDirectory= and CacheDirectory= of its own), has MemoryMax=, CPUQuota= and
-TasksMax= (LIMITS), and is part of `ambguard-<topology>.target`. `after:` on the same host becomes After= and
-Wants= (a failed recorder does not keep daq from feeding the monitor); on another host it is a comment: the
-bus orders that, not systemd. compose: the same commands, limits and restart policy, one container each.
+systemd: a service that runs a bus Service (NOTIFYING) is `Type=notify` and tells systemd READY=1 once it has
+declared all it subscribes and publishes (bus.service.Service.ready) and WATCHDOG=1 with every Health after;
+`WatchdogSec` is 10 Health periods, the registry's rule for a topic that is no longer alive, so a service
+whose health loop stopped is killed and, with `restart: on-failure|always`, restarted. Others are
+`Type=simple`. Each unit runs as its own dynamic user (DynamicUser=, with StateDirectory= and CacheDirectory=
+of its own), has MemoryMax=, CPUQuota= and TasksMax= (LIMITS), and is part of `ambguard-<topology>.target`.
+`after:` on the same host becomes After= and Wants= (a failed recorder does not keep daq from feeding the
+monitor); on another host it is a comment: the bus orders that, not systemd.
+
+compose: the same commands, limits and restart policy, one container each.
 """
 
 from __future__ import annotations

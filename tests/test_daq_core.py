@@ -8,11 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rigconfig import load_rig
 from bus import codec
 from daq import udp_frame
 from daq.calibration import Calibration, CheckLimits, DaqCore, naive_calibrate
 from daq.reorder import ReorderWindow
+from rigconfig import load_rig
 
 RIG = load_rig()
 CAL = Calibration.from_rig(RIG)

@@ -16,7 +16,6 @@ import pytest
 import zenoh
 from helpers import Inbox, wait_for, wait_matching
 
-from rigconfig import load_rig
 from bus import ambguard_pb2 as pb
 from bus import codec, keys, session
 from bus.service import Service
@@ -26,6 +25,7 @@ from daq import synthetic, udp_frame
 from daq.calibration import Calibration
 from daq.node import DaqNode
 from daq.sources import BusSource
+from rigconfig import load_rig
 
 REPO = Path(__file__).resolve().parents[1]
 RIG = load_rig()

@@ -155,7 +155,7 @@ def test_after_a_stall_the_status_resumes_at_its_rate_without_a_burst():
                 clock.t = t
                 node.tick()
             assert at == [0.0, 0.04, 0.08, 0.58, 0.62]
-            gaps = [y - x for x, y in zip(at, at[1:])]
+            gaps = [y - x for x, y in zip(at, at[1:], strict=False)]
             assert min(gaps) >= 0.04 - 1e-9  # never faster than 25 Hz
     finally:
         a.close()
@@ -404,6 +404,7 @@ def test_the_real_cores_status_and_events_pass_the_strict_codec():
                               rig_id=RIG.rig_id)
     assert {p.plane for p in st.planes} == {p.name for p in RIG.sensors.planes}
     assert {p.plane for p in st.tdbs} == {t.name for t in RIG.tdbs} == {d.tdb for d in st.duty}
-    assert st.frames == 196 and st.keyphasor.locked  # the last status taken: after the 196th frame and st.speed_source == pb.SPEED_SOURCE_KEYPHASOR
+    # the last status taken: after the 196th frame
+    assert st.frames == 196 and st.keyphasor.locked and st.speed_source == pb.SPEED_SOURCE_KEYPHASOR
     assert st.tdbs[0].HasField("free_u_m") and st.tdbs[0].HasField("clearance_m")
     assert "CONTACT_START" in kinds  # the shock at 1.2 s reached TDB1

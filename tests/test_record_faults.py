@@ -14,12 +14,12 @@ from helpers import wait_for
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from rigconfig import load_rig, rig_text
 from bus import ambguard_pb2 as pb
 from bus import codec, keys, session
 from daq import recording, synthetic
 from daq.calibration import Calibration
 from daq.recording import Embedded, RecFile, RotatingRecorder, plan_retention
+from rigconfig import load_rig, rig_text
 
 REPO = Path(__file__).resolve().parents[1]
 RIG = load_rig()

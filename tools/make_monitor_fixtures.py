@@ -5,11 +5,11 @@ written as recordings by `ambguard sim shock --mcap`, and the reference events `
     python -m tools.make_monitor_fixtures              # re-simulate and re-reference every case
     python -m tools.make_monitor_fixtures --refs-only  # keep the recordings, re-reference them
 
-Each file stays under 1 MB (frames run at about 0.47 MB per simulated second): frames, events and the
-truth that the score needs (TDB1 normal force, rotor angle, shock current: monitor.scoring) from 0.35 s to 1.95 s of a run whose shock comes at
-the first keyphasor after 1.4 s (1.43 s at 28 Hz). The monitor inhibits contact detection for its first
-second (monitor.settings startup_inhibit_s), so the window opens a second before the shock; it closes
-0.5 s after it, past the 28 Hz rub's persistent alarm. Prints one JSON line per case.
+Each file stays under 1 MB (frames run at about 0.47 MB per simulated second): frames, events and the truth
+that the score needs (TDB1 normal force, rotor angle, shock current: monitor.scoring) from 0.35 s to 1.95 s of
+a run whose shock comes at the first keyphasor after 1.4 s (1.43 s at 28 Hz). The monitor inhibits contact
+detection for its first second (monitor.settings startup_inhibit_s), so the window opens a second before the
+shock; it closes 0.5 s after it, past the 28 Hz rub's persistent alarm. Prints one JSON line per case.
 """
 
 from __future__ import annotations
