@@ -10,6 +10,7 @@ check would pass on a dead bus).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 import time
@@ -36,7 +37,7 @@ RIG_ID = RIG.rig_id
 CMD = keys.cmd_controller_all(RIG_ID)  # what the controller subscribes to: every commander's key
 REL_CMD, OP_CMD = keys.cmd_controller(RIG_ID, "relevitate"), keys.cmd_controller(RIG_ID, "operator")
 SETTLE_S = 0.3  # after the permitted marker arrived: the denied messages before it had the same path and time
-# The brief's finding: a 4.3 A (the rig's bias current, paper §2.1) 100 ms (SHOCK_MAX_DURATION_S) shock.
+# The attack that was possible before the ACL: a 4.3 A (the rig's bias current, paper §2.1) 100 ms (SHOCK_MAX_DURATION_S) shock.
 SHOCK = pb.ShockCommand(amplitude_a=4.3, duration_s=0.1)
 
 
@@ -199,16 +200,25 @@ def test_each_commander_can_command_the_controller_on_its_own_key_only(tls_route
     assert by_sender_and_key() == {("relevitate", "relevitate"): 20, ("operator", "operator"): 20}
 
 
-def test_a_shock_from_an_outside_identity_is_never_seen_by_the_controller_port(tls_router):
-    """The brief's finding, end to end: the rig's ControllerPort on its client session; `view` sends the
-    4.3 A / 100 ms shock as issuer `relevitate` on relevitate's key and gets nothing in, not even a
-    rejection; operator's shock on its own key is judged and accepted (a simulated rig)."""
-    rig = tls_router.connect("rig")
-    svc = Service(rig, RIG_ID, "sim_rig")
+@contextlib.contextmanager
+def _controller_port(router):
+    """The rig's ControllerPort (a simulated rig's command book) on the rig identity's client session."""
+    svc = Service(router.connect("rig"), RIG_ID, "sim_rig")
     svc.start()
     book = CommandBook(Limits.from_rig(RIG), simulated=True)
     port = ControllerPort(svc, book)
     try:
+        yield port, book
+    finally:
+        port.close()
+        svc.stop()
+
+
+def test_a_shock_from_an_outside_identity_is_never_seen_by_the_controller_port(tls_router):
+    """That attack end to end: the rig's ControllerPort on its client session; `view` sends the
+    4.3 A / 100 ms shock as issuer `relevitate` on relevitate's key and gets nothing in, not even a
+    rejection; operator's shock on its own key is judged and accepted (a simulated rig)."""
+    with _controller_port(tls_router) as (port, book):
         hostile, operator = tls_router.connect("view"), tls_router.connect("operator")
         acks = Listener(operator, keys.ack_controller(RIG_ID))
         assert _wait_route(hostile, REL_CMD) and _wait_route(operator, OP_CMD)
@@ -223,21 +233,13 @@ def test_a_shock_from_an_outside_identity_is_never_seen_by_the_controller_port(t
         ack = codec.decode(pb.CommandAck, acks.payloads()[0], rig_id=RIG_ID)
         assert (ack.command_id, ack.issuer, ack.accepted) == ("op-shock", "operator", True)
         assert len(book.take_actions(1.0)[1]) == 1  # exactly one shock scheduled: the operator's
-    finally:
-        port.close()
-        svc.stop()
 
 
 def test_the_operator_cannot_pass_for_relevitate_through_the_router(tls_router):
     """The operator's tool writes `issuer: relevitate`: on relevitate's key the router drops it; on its own
     key it arrives and the controller port refuses it (a rejection ack to the operator naming the reason, a
     COMMAND_REJECTED event, nothing applied), while relevitate's own command on its key is accepted."""
-    rig = tls_router.connect("rig")
-    svc = Service(rig, RIG_ID, "sim_rig")
-    svc.start()
-    book = CommandBook(Limits.from_rig(RIG), simulated=True)
-    port = ControllerPort(svc, book)
-    try:
+    with _controller_port(tls_router) as (port, book):
         operator, relevitate = tls_router.connect("operator"), tls_router.connect("relevitate")
         heard = Listener(operator, keys.ack_controller(RIG_ID), keys.events(RIG_ID))
         assert _wait_route(operator, REL_CMD) and _wait_route(operator, OP_CMD) and _wait_route(relevitate, REL_CMD)
@@ -259,9 +261,6 @@ def test_the_operator_cannot_pass_for_relevitate_through_the_router(tls_router):
         counters = port.counters()
         got = acks()
         events = [codec.decode(pb.Event, p, rig_id=RIG_ID) for p in heard.payloads(keys.events(RIG_ID))]
-    finally:
-        port.close()
-        svc.stop()
     assert counters["commands_received"] == 2 and counters["commands_wrong_issuer"] == 1
     assert set(got) == {"relevitate-2", "relevitate-3"}  # relevitate-1 never reached the rig
     spoof = got["relevitate-2"]

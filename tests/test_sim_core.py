@@ -242,7 +242,7 @@ def test_fast_path_matches_converged_full_fe_reference_within_one_percent(rig, r
     ref = shock_run(rig, 28.0, 0.0, duration_s=2.0, noise=False, cutoff_hz=None, n_sub=2)
     r1 = np.hypot(rub28.block.channel("TDB1_x"), rub28.block.channel("TDB1_y"))[-10000:]
     r2 = np.hypot(ref.block.channel("TDB1_x"), ref.block.channel("TDB1_y"))[-10000:]
-    assert np.sqrt(np.mean((r1 - r2) ** 2)) / np.sqrt(np.mean(r2**2)) < 0.01  # issue 3 target: < 1 %
+    assert np.sqrt(np.mean((r1 - r2) ** 2)) / np.sqrt(np.mean(r2**2)) < 0.01  # within 1 % of the converged reference
     assert abs(rub28.steady_contact_force_n / ref.steady_contact_force_n - 1) < 0.01
 
 
