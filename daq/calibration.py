@@ -201,14 +201,18 @@ class DaqCore:
         gap = self.sequences.update("raw", int(sequence))
         self.blocks += 1
         if any_fault:
-            names = self.cal.probe_names
-            for i in np.flatnonzero(probe_faults):
-                for bit, label in FAULT_NAMES.items():
-                    if probe_faults[i] & bit:
-                        key = f"{names[i]}:{label}"
-                        self.fault_blocks[key] = self.fault_blocks.get(key, 0) + 1
+            tally_fault_blocks(self.fault_blocks, self.cal.probe_names, probe_faults)
         return Frame(int(sequence), float(source_time_s), float(sample_rate_hz), out, faults,
                      probe_faults, gap, self.gaps_total)
+
+
+def tally_fault_blocks(counts: dict[str, int], probe_names: Sequence[str], probe_faults: np.ndarray) -> None:
+    """Count one block per probe and fault kind it is flagged with (`<probe>:<kind>`, FAULT_NAMES)."""
+    for i in np.flatnonzero(probe_faults):
+        for bit, label in FAULT_NAMES.items():
+            if probe_faults[i] & bit:
+                key = f"{probe_names[i]}:{label}"
+                counts[key] = counts.get(key, 0) + 1
 
 
 def warm_up(cal: Calibration, limits: CheckLimits = CheckLimits()) -> float:

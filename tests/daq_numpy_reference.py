@@ -10,7 +10,7 @@ import numpy as np
 
 from bus import codec
 from bus.subscriber import SequenceTracker
-from daq.calibration import FAULT_NAMES, Calibration, CheckLimits, Frame
+from daq.calibration import Calibration, CheckLimits, Frame, tally_fault_blocks
 
 
 class SensorChecks:
@@ -118,11 +118,6 @@ class NumpyDaqCore:
 
         gap = self.sequences.update("raw", int(sequence))
         self.blocks += 1
-        names = self.cal.probe_names
-        for i in np.flatnonzero(probe_faults):
-            for bit, label in FAULT_NAMES.items():
-                if probe_faults[i] & bit:
-                    key = f"{names[i]}:{label}"
-                    self.fault_blocks[key] = self.fault_blocks.get(key, 0) + 1
+        tally_fault_blocks(self.fault_blocks, self.cal.probe_names, probe_faults)
         return Frame(int(sequence), float(source_time_s), float(sample_rate_hz), out, faults,
                      probe_faults, gap, self.gaps_total)
