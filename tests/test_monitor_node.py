@@ -4,6 +4,7 @@ pure function of the frames, below); the chain rig -> daq -> monitor -> record r
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -105,61 +106,58 @@ class FakeClock:
         return self.t
 
 
+@contextlib.contextmanager
+def _node_on_a_fake_clock(rig_id: str, stale_s: float):
+    """A monitor node (stand-in core, 25 Hz status) on a real loopback session, timed by a FakeClock; its
+    first frame taken at t = 0. Yields (service, node, clock)."""
+    a, b = session.loopback_sessions(2)
+    try:
+        clock = FakeClock()
+        with Service(b, rig_id, "monitor") as svc:
+            node = MonitorNode(svc, StandInCore(RIG), status_hz=25.0, stale_s=stale_s, clock=clock)
+            node.on_frame(frame(rig_id, 1, 2e-4))
+            yield svc, node, clock
+    finally:
+        a.close()
+        b.close()
+
+
 def test_status_rate_follows_the_wall_clock_and_input_going_stale_is_an_event():
     """The node's timer on an injected clock: 25 statuses per second; 1 s without frames raises
     STALE_INPUT once, marks the status invalid and Health DEGRADED, and frames clear it."""
     rig_id = "monitor-timer-test"
-    a, b = session.loopback_sessions(2)
-    try:
-        clock = FakeClock()
-        svc = Service(b, rig_id, "monitor")
-        with svc:
-            node = MonitorNode(svc, StandInCore(RIG), status_hz=25.0, stale_s=1.0, clock=clock)
-            node.on_frame(frame(rig_id, 1, 2e-4))
-            published = []
-            node.status_pub.put = published.append  # count what the timer publishes, on the fake clock
-            events = []
-            node.event_pub.put = events.append
-            for _ in range(200):  # 2 s in 10 ms steps; no frames after the first
-                node.tick()
-                clock.t += 0.01
-            # 25 Hz for 2 s: 50 statuses (+1 for the first tick at t = 0)
-            assert len(published) in (50, 51)
-            assert [e.kind for e in events] == [pb.EVENT_KIND_STALE_INPUT]
-            assert all(m.header.valid for m in published[:25]) and not published[-1].header.valid
-            assert svc.state == pb.SERVICE_STATE_DEGRADED and node.counters()["stale_episodes"] == 1
-            node.on_frame(frame(rig_id, 2, 2e-4))
+    with _node_on_a_fake_clock(rig_id, stale_s=1.0) as (svc, node, clock):
+        published = []
+        node.status_pub.put = published.append  # count what the timer publishes, on the fake clock
+        events = []
+        node.event_pub.put = events.append
+        for _ in range(200):  # 2 s in 10 ms steps; no frames after the first
             node.tick()
-            assert svc.state == pb.SERVICE_STATE_RUNNING and node.stale is False
+            clock.t += 0.01
+        # 25 Hz for 2 s: 50 statuses (+1 for the first tick at t = 0)
+        assert len(published) in (50, 51)
+        assert [e.kind for e in events] == [pb.EVENT_KIND_STALE_INPUT]
+        assert all(m.header.valid for m in published[:25]) and not published[-1].header.valid
+        assert svc.state == pb.SERVICE_STATE_DEGRADED and node.counters()["stale_episodes"] == 1
+        node.on_frame(frame(rig_id, 2, 2e-4))
+        node.tick()
+        assert svc.state == pb.SERVICE_STATE_RUNNING and node.stale is False
         with pytest.raises(ValueError, match=">= 20 Hz"):
             MonitorNode(svc, StandInCore(RIG), status_hz=10.0)
-    finally:
-        a.close()
-        b.close()
 
 
 def test_after_a_stall_the_status_resumes_at_its_rate_without_a_burst():
     """A tick loop that stalls for 0.5 s publishes one status when it resumes and the next a full period
     (40 ms at 25 Hz) later: over the stall the rate drops, it never exceeds 25 Hz."""
-    rig_id = "monitor-stall-test"
-    a, b = session.loopback_sessions(2)
-    try:
-        clock = FakeClock()
-        svc = Service(b, rig_id, "monitor")
-        with svc:
-            node = MonitorNode(svc, StandInCore(RIG), status_hz=25.0, stale_s=10.0, clock=clock)
-            node.on_frame(frame(rig_id, 1, 2e-4))
-            at = []
-            node.status_pub.put = lambda m: at.append(round(clock.t, 3))
-            for t in [0.0, 0.04, 0.08, 0.58, 0.58, 0.59, 0.6, 0.61, 0.62, 0.63]:  # 0.08 -> 0.58: the stall
-                clock.t = t
-                node.tick()
-            assert at == [0.0, 0.04, 0.08, 0.58, 0.62]
-            gaps = [y - x for x, y in zip(at, at[1:], strict=False)]
-            assert min(gaps) >= 0.04 - 1e-9  # never faster than 25 Hz
-    finally:
-        a.close()
-        b.close()
+    with _node_on_a_fake_clock("monitor-stall-test", stale_s=10.0) as (_svc, node, clock):
+        at = []
+        node.status_pub.put = lambda m: at.append(round(clock.t, 3))
+        for t in [0.0, 0.04, 0.08, 0.58, 0.58, 0.59, 0.6, 0.61, 0.62, 0.63]:  # 0.08 -> 0.58: the stall
+            clock.t = t
+            node.tick()
+        assert at == [0.0, 0.04, 0.08, 0.58, 0.62]
+        gaps = [y - x for x, y in zip(at, at[1:], strict=False)]
+        assert min(gaps) >= 0.04 - 1e-9  # never faster than 25 Hz
 
 
 def test_node_publishes_events_and_status_counts_bad_payloads_and_writes_an_incident(tmp_path):
