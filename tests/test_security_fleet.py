@@ -18,13 +18,13 @@ from pathlib import Path
 import pytest
 import zenoh
 from helpers import wait_for
-from test_security_router import SETTLE_S, Listener, _put, _wait_route
+from test_security_router import SETTLE_S, Listener, RouterClients, _put, _wait_route
 
 from ambguard import router as acl
 from ambguard.certs import make_certs
 from ambguard.cli import main
 from bus import keys
-from bus.session import free_port, make_config, open_config
+from bus.session import free_port, make_config
 
 RIGS = ("rig-01", "rig-02")
 
@@ -39,7 +39,7 @@ def fleet_dir(tmp_path_factory):
     return d
 
 
-class FleetRouter:
+class FleetRouter(RouterClients):
     def __init__(self, d: Path, tls: bool):
         self.d, self.tls, self.port = d, tls, free_port()
         proto = "tls" if tls else "tcp"
@@ -59,14 +59,7 @@ class FleetRouter:
         else:
             file = self.d / "certs" / f"{identity}-usrpwd.json5"
             over = [f'connect/endpoints:["tcp/127.0.0.1:{self.port}"]']
-        s = open_config(make_config(str(file), over))
-        self.clients.append(s)
-        return s
-
-    def close(self) -> None:
-        for s in self.clients:
-            s.close()
-        self.session.close()
+        return self._open(make_config(str(file), over))
 
 
 @pytest.fixture(params=["tls", "usrpwd"])

@@ -52,7 +52,24 @@ def _tls_files(certs_dir: Path, identity: str, side: str) -> list[str]:
             f'transport/link/tls/{side}_private_key:{json.dumps(str(certs_dir / f"{identity}-key.pem"))}']
 
 
-class Router:
+class RouterClients:
+    """A router session and the client sessions opened on it, closed together."""
+
+    session: zenoh.Session
+    clients: list[zenoh.Session]
+
+    def _open(self, conf: zenoh.Config) -> zenoh.Session:
+        s = open_config(conf)
+        self.clients.append(s)
+        return s
+
+    def close(self) -> None:
+        for s in self.clients:
+            s.close()
+        self.session.close()
+
+
+class Router(RouterClients):
     """The committed router config on a free loopback port (TLS, or usrpwd with `tls=False`)."""
 
     def __init__(self, certs, tls: bool = True):
@@ -97,15 +114,8 @@ class Router:
         raise KeyError(identity)
 
     def connect(self, identity: str) -> zenoh.Session:
-        conf = self.client_config(identity) if self.tls else self.usrpwd_config(identity, self.password(identity))
-        s = open_config(conf)
-        self.clients.append(s)
-        return s
-
-    def close(self) -> None:
-        for s in self.clients:
-            s.close()
-        self.session.close()
+        return self._open(self.client_config(identity) if self.tls
+                          else self.usrpwd_config(identity, self.password(identity)))
 
 
 @pytest.fixture
