@@ -496,7 +496,7 @@ class Launch:
     def start(self) -> None:
         import zenoh
 
-        from bus.session import loopback_config
+        from bus.session import apply_session_defaults, loopback_config
 
         self.out.mkdir(parents=True, exist_ok=True)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -505,10 +505,10 @@ class Launch:
         else:
             conf = loopback_config(self.port)
             conf.insert_json5("mode", '"router"')  # see Bus: the services are its clients
-        # Its egress queue per client holds 16 batches instead of 2 (about 1 MB, a quarter second of the
-        # demo's raw and truth at pace 4): a sink that stalls for tens of milliseconds as it starts writing
-        # (the recorder opening its file) would otherwise lose blocks to the DROP policy at this hop.
-        conf.insert_json5("transport/link/tx/queue/size/data", "16")
+        # Its egress queue per client holds 16 batches instead of 2 (bus.session.SESSION_DEFAULTS: about 1 MB,
+        # a quarter second of the demo's raw and truth at pace 4): a sink that stalls for tens of milliseconds as
+        # it starts writing (the recorder opening its file) would otherwise lose blocks to the DROP policy here.
+        apply_session_defaults(conf)
         try:
             self.session = zenoh.open(conf)
         except zenoh.ZError as e:
@@ -559,7 +559,7 @@ class Launch:
         token = spec.ready.token or name
         argv = [sys.executable, "-m", "ambguard.cli", spec.command, *map(sub, spec.args),
                 *map(sub, self.topology.bus.service_args)]
-        probes = self._probes(name, spec, rig_id, token)
+        probes = self._probes(spec, rig_id, token)
         log_path = self.log_dir / f"{name}.log"
         try:
             with open(log_path, "wb") as log:  # the child keeps its own copy of the descriptor
@@ -573,7 +573,7 @@ class Launch:
         self.services[name] = run
         return run, probes
 
-    def _probes(self, name: str, spec: Service, rig_id: str, token: str) -> list[_Probe]:
+    def _probes(self, spec: Service, rig_id: str, token: str) -> list[_Probe]:
         """Declared before the process starts, so nothing it does can be missed."""
         from bus import ambguard_pb2 as pb
         from bus import codec
