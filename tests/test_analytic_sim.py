@@ -15,8 +15,7 @@ import pytest
 
 from rigconfig import load_rig
 from rigmodel import analytic
-
-scenarios = pytest.importorskip("sim_rig.scenarios")
+from sim_rig import scenarios
 
 RIG = load_rig()
 RIG_NOGRAV = RIG.model_copy(update={"gravity_m_per_s2": 0.0, "tdb_centres_on_static_equilibrium": False})

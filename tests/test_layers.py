@@ -166,3 +166,35 @@ def readme_layout() -> dict[str, set[str]]:
 def test_the_readme_layout_table_states_the_allowed_graph():
     table = readme_layout()
     assert {p: table.get(p) for p in MAY_IMPORT} == {p: set(v) for p, v in MAY_IMPORT.items()}
+
+
+def first_party_skips(source: str, filename: str = "<src>") -> list[int]:
+    """Lines where a test module would skip, rather than fail, when one of our own packages does not import:
+    `pytest.importorskip("<first-party>...")`, or an `import` of ours inside `try: ... except ImportError` (pure)."""
+    lines = []
+    for node in ast.walk(ast.parse(source, filename)):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "importorskip"
+                and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)
+                and node.args[0].value.split(".")[0] in FIRST_PARTY):
+            lines.append(node.lineno)
+        if isinstance(node, ast.Try) and any(
+                isinstance(h.type, ast.Name) and h.type.id in ("ImportError", "ModuleNotFoundError")
+                for h in node.handlers):
+            body = ast.Module(body=node.body, type_ignores=[])
+            if imported_packages(ast.unparse(body)):
+                lines.append(node.lineno)
+    return lines
+
+
+def test_the_scanner_finds_skips_on_our_own_imports():
+    assert first_party_skips('import pytest\nm = pytest.importorskip("monitor.core")\n') == [2]
+    assert first_party_skips("try:\n    import sim_rig.scenarios\nexcept ImportError:\n    pass\n") == [1]
+    assert first_party_skips('import pytest\nm = pytest.importorskip("rerun")\n') == []
+    assert first_party_skips("try:\n    import fcntl\nexcept ImportError:\n    pass\n") == []
+
+
+def test_no_test_skips_when_one_of_our_packages_fails_to_import():
+    # A broken first-party module must fail the suite, not skip the tests that use it.
+    found = {f"{p.relative_to(REPO)}:{ln}" for d in ("tests", "bench") for p in sorted((REPO / d).rglob("*.py"))
+             for ln in first_party_skips(p.read_text(encoding="utf-8"), str(p))}
+    assert not found, sorted(found)

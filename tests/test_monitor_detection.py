@@ -10,7 +10,7 @@ import math
 import pytest
 from test_monitor_runs import PHASES_DEG, monitor_over, shock_runs, steady_rub_onset
 
-ONSET_TOLERANCE_S = 0.25  # the issue: PERSISTENT within 0.25 s of the truth's onset of steady rub
+ONSET_TOLERANCE_S = 0.25  # the monitor's requirement: PERSISTENT within 0.25 s of the truth's onset of steady rub
 
 
 def _first(events, kind, plane="TDB1"):

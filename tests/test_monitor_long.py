@@ -16,7 +16,7 @@ from monitor.core import MonitorCore
 from monitor.frames import frames_from_raw
 from sim_rig.simulator import Simulator
 
-DURATION_S = 600.0  # the issue: ten minutes
+DURATION_S = 600.0  # the monitor's requirement: ten minutes of steady running
 CONTACT = {"CONTACT_START", "PERSISTENT_CONTACT_ALARM", "BOUNCING", "BACKWARD_WHIRL", "CONTACT_END",
            "DETECTION_NOT_ARMED", "KEYPHASOR_FAULT", "SENSOR_FAULT"}
 

@@ -277,14 +277,6 @@ def test_a_frame_the_core_cannot_process_is_counted_and_the_next_still_processed
 # ---- the chain over real processes: rig -> daq -> monitor, recorded
 
 
-def _has_core() -> bool:
-    try:
-        import monitor.core  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 CHAIN_SIM_S = 4.0     # simulated seconds the rig runs
 CHAIN_SHOCK_S = 1.6   # rig clock of the shock: sim_rig's default settle before it (unbalance ramped in by 1 s)
 
@@ -305,7 +297,6 @@ def _tokens(s, rig_id):
             for r in s.liveliness().get(keys.health_tokens_all(rig_id), timeout=1.0) if r.ok}
 
 
-@pytest.mark.skipif(not _has_core(), reason="monitor.core has not landed")
 def test_chain_rig_daq_monitor_flags_the_28hz_shock_rub_and_the_recorder_keeps_status_and_events(tmp_path):
     """Paper §2.3: a shock at 28 Hz (inside the bi-stable band) ends in persistent forward rub; the
     monitor, fed by daq from the simulated rig, raises PERSISTENT_CONTACT_ALARM on the bus, the

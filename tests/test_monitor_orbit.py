@@ -11,7 +11,7 @@ from test_monitor_runs import FS, free_run, monitor_over, truth_1x
 
 from monitor.api import FrameInput
 
-AMP_TOL = 0.02                # the issue: 1X amplitude within 2 % of truth
+AMP_TOL = 0.02                # the monitor's requirement: 1X amplitude within 2 % of truth
 PHASE_TOL_RAD = math.radians(2.0)  # and phase within 2°
 
 

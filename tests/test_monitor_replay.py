@@ -25,14 +25,6 @@ FIXTURES = REPO / "tests" / "fixtures" / "monitor"
 TIME_TOL_S = 1e-6  # a replay is deterministic: same frames, same core, same event times (float noise only)
 
 
-def _has_core() -> bool:
-    try:
-        import monitor.core  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 # ---- scoring against truth (monitor.scoring), pure
 
 
@@ -152,7 +144,6 @@ def test_replay_of_a_missing_or_frameless_file_is_a_clear_error(tmp_path):
 REFERENCES = sorted(FIXTURES.glob("*.events.json"))
 
 
-@pytest.mark.skipif(not _has_core(), reason="monitor.core has not landed")
 def test_replay_of_a_run_folder_from_the_command_line(tmp_path):
     """`ambguard monitor --replay FOLDER` reads a run folder as the recorder writes it (here one file)."""
     ref_path = next(r for r in REFERENCES if json.loads(r.read_text())["expect"] == "persistent")
@@ -167,7 +158,6 @@ def test_replay_of_a_run_folder_from_the_command_line(tmp_path):
     assert [(e["kind"], e["plane"]) for e in got["events"]] == [(e["kind"], e["plane"]) for e in ref["replay"]["events"]]
 
 
-@pytest.mark.skipif(not _has_core(), reason="monitor.core has not landed")
 @pytest.mark.parametrize("ref_path", REFERENCES, ids=lambda p: p.name.removesuffix(".events.json"))
 def test_replay_of_a_fixture_gives_its_reference_events(ref_path):
     ref = json.loads(ref_path.read_text())

@@ -110,8 +110,9 @@ def test_contact_law_alone_is_eqs_3_to_5(rig, state):
 
 
 def test_raw_channels_are_the_bus_order():
-    bus = pytest.importorskip("bus.codec")
-    assert RAW_NAMES == bus.RAW_CHANNEL_NAMES
+    from bus import codec
+
+    assert RAW_NAMES == codec.RAW_CHANNEL_NAMES
 
 
 def test_named_rows_name_the_channels_they_index(rig):

@@ -177,15 +177,6 @@ def test_sim_messages_put_an_event_after_the_block_it_falls_in():
     assert out[-1][1].n_samples == 50 and out[-1][2] == 10**18 + 35_000_000
 
 
-def _has_core() -> bool:
-    try:
-        import monitor.core  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not _has_core(), reason="monitor.core has not landed")
 def test_sim_shock_monitor_adds_the_monitor_and_records_its_events_and_status(tmp_path):
     path = tmp_path / "with-monitor.mcap"
     p = _ambguard("sim", "shock", "--speed", "28", "--monitor", "--mcap", str(path), "--mcap-from-s", "1.0",
