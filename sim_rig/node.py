@@ -158,7 +158,8 @@ class ControllerPort:
     def _run(self) -> None:
         next_report = self.clock() + REPORT_PERIOD_S
         while not self._closed.is_set() or self._intake:
-            self._wake.wait(0.05)
+            # a payload (submit_payload) and close both set the event: no need to wake up before the report
+            self._wake.wait(min(REPORT_PERIOD_S, max(0.0, next_report - self.clock())))
             self._wake.clear()
             while True:
                 with self._intake_lock:
@@ -424,6 +425,14 @@ def advance_block(sim, book: CommandBook, port: ControllerPort, n_samples: int):
     return parts
 
 
+def _block_arrays(parts) -> tuple[np.ndarray, np.ndarray]:
+    """The block's raw and truth samples as float32 (the wire's type), the parts joined when it was split."""
+    if len(parts) == 1:
+        return parts[0].raw.astype(np.float32), parts[0].truth.astype(np.float32)
+    return (np.concatenate([p.raw for p in parts], axis=1, dtype=np.float32),
+            np.concatenate([p.truth for p in parts], axis=1, dtype=np.float32))
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     add_rig_arg(parser)
     add_zenoh_args(parser)
@@ -495,8 +504,9 @@ def serve(svc: Service, sim, book: CommandBook, port: ControllerPort, rig_id: st
         pass
     if wait_subscribers_s > 0 and raw_pub.matching:
         svc.stop_event.wait(0.1)  # matching is declared slightly before the route carries data (as daq's replay)
-    raw_channels = codec.RAW_CHANNELS
-    truth_channels = [codec.Channel(n, u) for n, u in zip(sim.truth_names, sim.truth_units, strict=True)]
+    # One tuple each, the same every block: encode_block knows a channel list valid by identity.
+    raw_channels = tuple(codec.RAW_CHANNELS)
+    truth_channels = tuple(codec.Channel(n, u) for n, u in zip(sim.truth_names, sim.truth_units, strict=True))
     t_start = sim.time_s
     wall0 = time.monotonic()
     seq = 0
@@ -505,14 +515,14 @@ def serve(svc: Service, sim, book: CommandBook, port: ControllerPort, rig_id: st
             break
         t0 = sim.time_s
         parts = advance_block(sim, book, port, n_samples)
-        raw = np.concatenate([p.raw for p in parts], axis=1)
-        truth = np.concatenate([p.truth for p in parts], axis=1)
+        raw, truth = _block_arrays(parts)
         seq += 1
-        wall_ns = time.time_ns()
-        raw_pub.put(codec.raw_block(codec.make_header(rig_id, seq, t0, SERVICE, wall_time_ns=wall_ns),
-                                    1.0 / sim.ts, raw, raw_channels))
-        truth_pub.put(codec.truth_block(codec.make_header(rig_id, seq, t0, SERVICE, wall_time_ns=wall_ns),
-                                        1.0 / sim.ts, truth, truth_channels))
+        # Raw and truth share one header (the same sequence, time and wall time); encode_block writes the
+        # bytes encode(raw_block(...)) would, without building the messages.
+        header = codec.make_header(rig_id, seq, t0, SERVICE)
+        rate_hz = 1.0 / sim.ts
+        raw_pub.put_encoded(codec.encode_block(pb.RawBlock, header, rate_hz, raw, raw_channels))
+        truth_pub.put_encoded(codec.encode_block(pb.TruthBlock, header, rate_hz, truth, truth_channels))
         svc.count("blocks_published")
         if math.isfinite(pace):
             # Pace against an anchor, not the last block, so small delays are caught up (no drift);
