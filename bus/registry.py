@@ -47,6 +47,15 @@ TOPICS: dict[str, Topic] = {
     )
 }
 
+# What each commander may tell the AMB controller (the body of a ControllerCommand on its own key,
+# cmd/controller/<issuer>, which the router's ACL gives to that identity alone): relevitate compensates and
+# cancels; the operator's tool moves a simulated rig (speed, shock) and may cancel everything, the one safe
+# action. Any other issuer, or any other body, the controller refuses (sim_rig.commands.CommandBook).
+CONTROLLER_GRANTS: dict[str, frozenset[str]] = {
+    "relevitate": frozenset({"pssc", "smc", "cancel_all"}),
+    "operator": frozenset({"speed", "shock", "cancel_all"}),
+}
+
 HEALTH_RATE_HZ = 1.0
 HEALTH_TOPIC = Topic("health", pb.Health, lambda rig: f"{keys.prefix(rig)}/health/*/stats",
                      HEALTH_RATE_HZ, True, True)

@@ -10,6 +10,9 @@ asserts TTL behaviour in sample time. Policy, chosen for a real plant:
   (a real controller adapter constructed with `simulated=False` refuses them). A speed command
   sets a persistent set-point; its TTL bounds only how long it may wait to be applied (here: at
   once). A shock scheduled later than its TTL is refused.
+- Each issuer may send only the bodies its grant names (`bus.registry.CONTROLLER_GRANTS`: relevitate
+  PSSC, SMC and CancelAll; the operator's tool speed, shock and CancelAll); any other is refused, so
+  the tool that shocks a simulated rig cannot compensate under its own name.
 - Every command must name its issuer and carry an id, each 1-64 characters of [A-Za-z0-9._:-]
   (nothing that can split a log line or bloat a record). A repeated (issuer, id) is refused, so a
   re-sent packet cannot double an action.
@@ -32,6 +35,7 @@ import re
 from dataclasses import dataclass, field
 
 from bus import ambguard_pb2 as pb
+from bus.registry import CONTROLLER_GRANTS
 
 # Bounds not in the rig file, chosen: the SMC estimator ε stays within the range of the paper's
 # Fig. 18 study (a larger ε widens the notch until it distorts the loop); a shock pulse longer
@@ -164,6 +168,8 @@ class ShockRequest:
 class CommandBook:
     limits: Limits
     simulated: bool
+    # issuer -> the command bodies it may send; the contract's table unless a controller is given its own
+    grants: dict[str, frozenset[str]] = field(default_factory=lambda: dict(CONTROLLER_GRANTS))
     pssc: Pssc | None = None
     smc: Smc | None = None
     # Actions for the rig to take once (speed set-points and shocks), in order of acceptance. A
@@ -186,6 +192,9 @@ class CommandBook:
         if d is not None:
             return d
         kind = cmd.WhichOneof("body")
+        d = self._check_grant(cmd.issuer, kind)
+        if d is not None:
+            return d
         expires = now_s + cmd.ttl_s
         if kind == "pssc":
             d = self._pssc(cmd, expires)
@@ -266,6 +275,18 @@ class CommandBook:
                                    f"replay horizon ({h} s)")
         if not (math.isfinite(cmd.ttl_s) and 0 < cmd.ttl_s <= self.limits.max_ttl_s):
             return Decision(False, f"rejected: ttl_s {cmd.ttl_s} outside (0, {self.limits.max_ttl_s}] s")
+        return None
+
+    def _check_grant(self, issuer: str, kind: str | None) -> Decision | None:
+        if kind is None:
+            return None  # answered below
+        granted = self.grants.get(issuer)
+        if granted is None:
+            return Decision(False, f"rejected: {issuer} is not a commander of this controller "
+                                   f"(commanders: {', '.join(sorted(self.grants))})")
+        if kind not in granted:
+            return Decision(False, f"rejected: {issuer} may not send {kind} commands "
+                                   f"(it may send: {', '.join(sorted(granted))})")
         return None
 
     def _pssc(self, cmd, expires: float) -> Decision:

@@ -66,9 +66,9 @@ def test_identity_and_duplicates():
 
 def test_real_controller_refuses_shock_and_speed():
     book = CommandBook(LIMITS, simulated=False)
-    shock = pb.ControllerCommand(command_id="s", issuer="op", ttl_s=1.0,
+    shock = pb.ControllerCommand(command_id="s", issuer="operator", ttl_s=1.0,
                                  shock=pb.ShockCommand(amplitude_a=3.0, duration_s=0.012, phase_deg=0))
-    speed = pb.ControllerCommand(command_id="v", issuer="op", ttl_s=1.0,
+    speed = pb.ControllerCommand(command_id="v", issuer="operator", ttl_s=1.0,
                                  speed=pb.SpeedCommand(setpoint_hz=28.0, ramp_hz_per_s=1.0))
     for cmd in (shock, speed):
         d = _submit(book, cmd, 0.0)
@@ -82,21 +82,22 @@ def test_real_controller_refuses_shock_and_speed():
 
 def test_smc_bounds_and_cancel_all():
     book = CommandBook(LIMITS, simulated=True)
-    smc = pb.ControllerCommand(command_id="m", issuer="r", ttl_s=0.5, smc=pb.SmcCommand(enabled=True, epsilon=10.0))
+    smc = pb.ControllerCommand(command_id="m", issuer="relevitate", ttl_s=0.5, smc=pb.SmcCommand(enabled=True, epsilon=10.0))
     assert _submit(book, smc, 0.0).accepted and book.smc.epsilon_per_s == 10.0
-    bad = pb.ControllerCommand(command_id="m2", issuer="r", ttl_s=0.5, smc=pb.SmcCommand(enabled=True, epsilon=1e4))
+    bad = pb.ControllerCommand(command_id="m2", issuer="relevitate", ttl_s=0.5, smc=pb.SmcCommand(enabled=True, epsilon=1e4))
     assert not _submit(book, bad, 0.0).accepted
     _submit(book, _pssc("p"), 0.0)
-    assert _submit(book, pb.ControllerCommand(command_id="x", issuer="r", ttl_s=0.1, cancel_all=pb.CancelAll()), 0.1).accepted
+    cancel = pb.ControllerCommand(command_id="x", issuer="relevitate", ttl_s=0.1, cancel_all=pb.CancelAll())
+    assert _submit(book, cancel, 0.1).accepted
     assert book.pssc is None and book.smc is None
 
 
 def test_unknown_axis_and_empty_body_rejected():
     book = CommandBook(LIMITS, simulated=True)
-    cmd = pb.ControllerCommand(command_id="a", issuer="r", ttl_s=0.5, pssc=pb.PsscCommand(
+    cmd = pb.ControllerCommand(command_id="a", issuer="relevitate", ttl_s=0.5, pssc=pb.PsscCommand(
         enabled=True, axes=[pb.PsscAxis(axis="AMB9_Z", amplitude_a=1.0)]))
     assert "unknown axis" in _submit(book, cmd, 0.0).reason
-    assert "no body" in _submit(book, pb.ControllerCommand(command_id="b", issuer="r", ttl_s=0.5), 0.0).reason
+    assert "no body" in _submit(book, pb.ControllerCommand(command_id="b", issuer="relevitate", ttl_s=0.5), 0.0).reason
 
 
 def test_a_replay_is_refused_at_any_age_and_the_memory_is_bounded_by_the_horizon():
@@ -148,8 +149,49 @@ def test_two_shocks_in_one_block_are_both_kept_in_time_order():
     ttl = RIG.relevitation.max_command_ttl_s
     for cid, at in (("late", 0.008), ("early", 0.002)):
         shock = pb.ShockCommand(amplitude_a=1.0, duration_s=0.002, phase_deg=0.0, at_time_s=at)
-        assert _submit(book, pb.ControllerCommand(command_id=cid, issuer="op", ttl_s=ttl, shock=shock), 0.0).accepted
+        assert _submit(book, pb.ControllerCommand(command_id=cid, issuer="operator", ttl_s=ttl, shock=shock), 0.0).accepted
     _, first = book.take_actions(0.01, max_shocks=1)
     assert [s.at_time_s for s in first] == [0.002] and book.shock_due(0.01)
     _, second = book.take_actions(0.01, max_shocks=1)
     assert [s.at_time_s for s in second] == [0.008] and not book.pending_shocks
+
+
+# -- who may send what (bus.registry.CONTROLLER_GRANTS) ------------------------------------------------------------
+
+
+def _body(kind):
+    return {"pssc": {"pssc": pb.PsscCommand(enabled=True, axes=[pb.PsscAxis(axis=RIG.axis_names[0], amplitude_a=0.5)])},
+            "smc": {"smc": pb.SmcCommand(enabled=True, epsilon=10.0)},
+            "speed": {"speed": pb.SpeedCommand(setpoint_hz=28.0, ramp_hz_per_s=1.0)},
+            "shock": {"shock": pb.ShockCommand(amplitude_a=1.0, duration_s=0.012)},
+            "cancel_all": {"cancel_all": pb.CancelAll()}}[kind]
+
+
+@pytest.mark.parametrize("issuer,kind,allowed", [
+    ("relevitate", "pssc", True), ("relevitate", "smc", True), ("relevitate", "cancel_all", True),
+    ("relevitate", "speed", False), ("relevitate", "shock", False),
+    ("operator", "speed", True), ("operator", "shock", True), ("operator", "cancel_all", True),
+    ("operator", "pssc", False), ("operator", "smc", False)])
+def test_each_commander_sends_only_what_its_grant_names(issuer, kind, allowed):
+    book = CommandBook(LIMITS, simulated=True)
+    d = _submit(book, pb.ControllerCommand(command_id="g1", issuer=issuer, ttl_s=0.5, **_body(kind)), 0.0)
+    assert d.accepted is allowed, d.reason
+    if not allowed:
+        assert d.reason == f"rejected: {issuer} may not send {kind} commands (it may send: " + ", ".join(
+            sorted(book.grants[issuer])) + ")"
+        assert book.pssc is None and book.smc is None and not book.pending_shocks and book.pending_speed is None
+
+
+def test_an_issuer_without_a_grant_is_refused_everything_and_leaves_no_trace():
+    book = CommandBook(LIMITS, simulated=True)
+    for kind in ("pssc", "smc", "speed", "shock", "cancel_all"):
+        d = _submit(book, pb.ControllerCommand(command_id="x1", issuer="maintenance", ttl_s=0.5, **_body(kind)), 0.0)
+        assert not d.accepted and d.reason.startswith("rejected: maintenance is not a commander"), d.reason
+    # refused, so not remembered: the same id from a granted issuer is still new
+    assert _submit(book, pb.ControllerCommand(command_id="x1", issuer="relevitate", ttl_s=0.5, **_body("smc")), 0.0).accepted
+
+
+def test_a_controller_may_be_given_its_own_grants():
+    book = CommandBook(LIMITS, simulated=True, grants={"bench": frozenset({"pssc"})})
+    assert _submit(book, _pssc(issuer="bench"), 0.0).accepted
+    assert not _submit(book, _pssc("c2", issuer="relevitate"), 0.0).accepted

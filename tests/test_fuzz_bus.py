@@ -250,8 +250,10 @@ def fuzzed(tmp_path_factory):
         watch = Watch(run.session)
         try:
             # the seeds: a real message of each topic; a harmless command (cancel all) and the rig's ack of it
-            cmd = codec.encode(pb.ControllerCommand(header=codec.make_header(RIG_ID, 1, 0.0, "fuzz"), command_id="fuzz-1",
-                                                    issuer="fuzz", ttl_s=0.5, cancel_all=pb.CancelAll()))
+            # (the operator's, whose grant has cancel all, so that mutations of it reach the controller's body checks)
+            cmd = codec.encode(pb.ControllerCommand(header=codec.make_header(RIG_ID, 1, 0.0, "operator"),
+                                                    command_id="fuzz-1", issuer="operator", ttl_s=0.5,
+                                                    cancel_all=pb.CancelAll()))
             watch.seeds["cmd_controller"] = cmd
 
             def seed_of(group: str) -> bytes | None:
@@ -262,7 +264,7 @@ def fuzzed(tmp_path_factory):
                         (v for g, v in watch.seeds.items() if g in groups and msg_type(g) is msg_type(group)), None)
 
             def seeded():
-                run.session.put(keys.cmd_controller(RIG_ID, "fuzz"), cmd)
+                run.session.put(keys.cmd_controller(RIG_ID, "operator"), cmd)
                 return all(seed_of(g) is not None for g in groups)
             assert wait_for(seeded, 90, poll_s=0.5), [g for g in groups if seed_of(g) is None]
             watch.capture = False

@@ -228,7 +228,7 @@ def test_two_shocks_due_in_one_block_both_reach_the_simulator():
         for cid, at in (("s1", 0.002), ("s2", 0.006)):  # 4 ms apart, inside the first 10 ms block
             shock = pb.ShockCommand(amplitude_a=1.0, duration_s=0.002, phase_deg=0.0, at_time_s=at)
             port._queue.put(pb.ControllerCommand(header=codec.make_header(RIG.rig_id, 1, 0.0, "t"), command_id=cid,
-                                                 issuer="op", ttl_s=ttl, shock=shock))
+                                                 issuer="operator", ttl_s=ttl, shock=shock))
         parts = [p for _ in range(12) for p in advance_block(sim, book, port, 100)]  # 120 ms: > 3 revolutions
     finally:
         port.close()

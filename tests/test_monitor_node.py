@@ -325,11 +325,11 @@ def test_chain_rig_daq_monitor_flags_the_28hz_shock_rub_and_the_recorder_keeps_s
         procs["rig"] = _spawn("rig", "--pace", "1", "--duration-s", str(CHAIN_SIM_S), "--seed", "0",
                               "--zenoh-cfg", connect)
         assert wait_for(lambda: len(truth) > 0, 60.0), "the rig never published"
-        cmd_pub = Publisher(hub, keys.cmd_controller(rig_id, "test"), pb.ControllerCommand)
+        cmd_pub = Publisher(hub, keys.cmd_controller(rig_id, "operator"), pb.ControllerCommand)
         now_s = truth.snapshot()[-1].header.source_time_s
         assert now_s < CHAIN_SHOCK_S - 0.5, now_s
         cmd_pub.put(pb.ControllerCommand(
-            header=codec.make_header(rig_id, 1, now_s, "test"), command_id="shock-1", issuer="test",
+            header=codec.make_header(rig_id, 1, now_s, "operator"), command_id="shock-1", issuer="operator",
             ttl_s=RIG.relevitation.max_command_ttl_s,
             shock=pb.ShockCommand(amplitude_a=RIG.shock.amplitude_a, duration_s=RIG.shock.duration_s, phase_deg=0.0,
                                   at_time_s=CHAIN_SHOCK_S)))

@@ -83,7 +83,7 @@ class Events:
 
 def _shock(pub: Publisher, n: int, now_s: float) -> None:
     pub.put(pb.ControllerCommand(
-        header=codec.make_header(RIG_ID, n, now_s, "test"), command_id=f"shock-{n}", issuer="test", ttl_s=1.0,
+        header=codec.make_header(RIG_ID, n, now_s, "operator"), command_id=f"shock-{n}", issuer="operator", ttl_s=1.0,
         shock=pb.ShockCommand(amplitude_a=RIG.shock.amplitude_a, duration_s=RIG.shock.duration_s, phase_deg=0.0)))
 
 
@@ -118,7 +118,7 @@ def chain(tmp_path_factory):
         truth, events = Truth(), Events()
         subs = [Subscriber(run.session, keys.truth(RIG_ID), pb.TruthBlock, truth, rig_id=RIG_ID),
                 Subscriber(run.session, keys.events(RIG_ID), pb.Event, events, rig_id=RIG_ID)]
-        pub = Publisher(run.session, keys.cmd_controller(RIG_ID, "test"), pb.ControllerCommand)  # _shock's issuer
+        pub = Publisher(run.session, keys.cmd_controller(RIG_ID, "operator"), pb.ControllerCommand)  # _shock's issuer
         try:
             yield run, truth, events, pub
         finally:

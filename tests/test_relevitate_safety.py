@@ -32,6 +32,7 @@ from test_relevitate_supervisor import armed_supervisor, rub, tdb
 
 from bus import ambguard_pb2 as pb
 from bus import codec, keys
+from bus.registry import CONTROLLER_GRANTS
 from bus.service import Service
 from bus.session import Publisher, loopback_sessions
 from bus.subscriber import Subscriber
@@ -146,7 +147,10 @@ class Chain:
         # the rig
         self.sim = ProbeFaultSim(RIG, seed=0, speed_hz=self.speed_hz, dropout=self.dropout)
         rig_node.warm_up(self.sim)
-        book = CommandBook(Limits.from_rig(RIG), simulated=True)
+        # The test is a commander of this controller besides relevitate: it shocks the rig, as the operator's
+        # tool would, and puts a phasor beyond the bound, as a faulty supervisor could.
+        book = CommandBook(Limits.from_rig(RIG), simulated=True,
+                           grants={**CONTROLLER_GRANTS, "test": frozenset({"shock", "pssc"})})
         svc = self._service(s_rig, "sim_rig", source_clock=lambda: self.sim.time_s)
         self.port = rig_node.ControllerPort(svc, book)
         self.closers.append(self.port.close)

@@ -130,11 +130,12 @@ def test_commands_beyond_limits_rejected_and_pssc_lapses_within_its_ttl(sessions
 def test_shock_refused_by_a_non_simulated_controller(sessions):
     a, b = sessions
     ack_sub, ack_q = _collect(b, keys.ack_controller(RIG.rig_id), pb.CommandAck)
-    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id, "relevitate"), pb.ControllerCommand)
+    cmd_pub = Publisher(b, keys.cmd_controller(RIG.rig_id, "operator"), pb.ControllerCommand)
     assert wait_subscribed(a, keys.ack_controller(RIG.rig_id)), "no route to the ack subscriber"
     with RigThread(a, simulated=False, pace=2.0, duration_s=2.0):
         assert wait_matching(cmd_pub), "the controller port never subscribed to commands"
-        cmd_pub.put(_cmd("shock", 1.0, {"shock": pb.ShockCommand(amplitude_a=3.0, duration_s=0.012, phase_deg=0.0)}))
+        cmd_pub.put(_cmd("shock", 1.0, {"shock": pb.ShockCommand(amplitude_a=3.0, duration_s=0.012, phase_deg=0.0)},
+                         issuer="operator"))
         acks = _drain(ack_q, lambda o: len(o) >= 1)
     assert acks and not acks[0].accepted and acks[0].reason.startswith("refused")
     ack_sub.close()
@@ -144,7 +145,9 @@ def test_shock_refused_by_a_non_simulated_controller(sessions):
 def test_a_command_claiming_another_issuer_is_refused_and_applies_nothing(sessions):
     """On the operator's key a 0.3 A PSSC claims issuer relevitate: refused with the reason, answered to the
     operator (the sender its key names), raised as COMMAND_REJECTED, and no PSSC current in the simulator's
-    truth over its would-be TTL; the operator's own command after it is accepted (the port was listening)."""
+    truth over its would-be TTL. The same PSSC under the operator's own name is refused too: its grant
+    (bus.registry.CONTROLLER_GRANTS) has speed, shock and cancel all, not compensation. The operator's own
+    cancel all after them is accepted (the port was listening)."""
     a, b = sessions
     rig_id = RIG.rig_id
     ack_sub, ack_q = _collect(b, keys.ack_controller(rig_id), pb.CommandAck)
@@ -156,20 +159,25 @@ def test_a_command_claiming_another_issuer_is_refused_and_applies_nothing(sessio
     with RigThread(a, pace=2.0, duration_s=2.0) as rig:
         assert wait_matching(cmd_pub), "the controller port never subscribed to commands"
         cmd_pub.put(_cmd("spoof", ttl, _pssc(0.3), issuer="relevitate"))
+        cmd_pub.put(_cmd("own-pssc", ttl, _pssc(0.3), issuer="operator"))
         cmd_pub.put(_cmd("own", ttl, {"cancel_all": pb.CancelAll()}, issuer="operator"))
-        acks = _drain(ack_q, lambda o: len(o) >= 2)
+        acks = _drain(ack_q, lambda o: len(o) >= 3)
         truths = _drain(truth_q, lambda o: bool(o) and o[-1].header.source_time_s > acks[-1].controller_time_s + 2 * ttl)
-        events = _drain(ev_q, lambda o: any(e.kind == pb.EVENT_KIND_COMMAND_REJECTED for e in o), 5.0)
+        events = _drain(ev_q, lambda o: sum(e.kind == pb.EVENT_KIND_COMMAND_REJECTED for e in o) >= 2, 5.0)
         counters = rig.port.counters()
     by_id = {m.command_id: m for m in acks}
     spoof = by_id["spoof"]
     assert (spoof.issuer, spoof.accepted) == ("operator", False)
     assert spoof.reason == ("rejected: issuer relevitate is not the sender operator (a commander puts on its own key, "
                             "cmd/controller/<issuer>)")
+    own_pssc = by_id["own-pssc"]
+    assert (own_pssc.issuer, own_pssc.accepted) == ("operator", False)
+    assert own_pssc.reason == "rejected: operator may not send pssc commands (it may send: cancel_all, shock, speed)"
     assert (by_id["own"].issuer, by_id["own"].accepted) == ("operator", True)
     rejected = [e for e in events if e.kind == pb.EVENT_KIND_COMMAND_REJECTED]
-    assert len(rejected) == 1 and rejected[0].text.startswith("spoof from operator: rejected: issuer relevitate")
-    assert counters["commands_wrong_issuer"] == 1 and counters["commands_received"] == 2
+    assert len(rejected) == 2 and rejected[0].text.startswith("spoof from operator: rejected: issuer relevitate")
+    assert rejected[1].text.startswith("own-pssc from operator: rejected: operator may not send pssc")
+    assert counters["commands_wrong_issuer"] == 1 and counters["commands_received"] == 3
     names = list(truths[0].channel_names)
     arr = np.concatenate([codec.block_array(m) for m in truths], axis=1)
     pssc_rows = [names.index(f"pssc_{ax}") for ax in RIG.axis_names]
@@ -256,7 +264,7 @@ def test_a_scheduled_shock_is_armed_in_its_block_and_cancel_all_withdraws_it_bef
     sim = _FakeSim()
     book, port = _port()
     shock = pb.ShockCommand(amplitude_a=1.0, duration_s=0.012, phase_deg=0.0, at_time_s=250 * TS)
-    port._queue.put(_cmd("s1", RIG.relevitation.max_command_ttl_s, {"shock": shock}))
+    port._queue.put(_cmd("s1", RIG.relevitation.max_command_ttl_s, {"shock": shock}, issuer="operator"))
     advance_block(sim, book, port, 100)
     assert sim.armed == [] and len(book.pending_shocks) == 1  # due in the third block, still cancellable
     advance_block(sim, book, port, 100)
@@ -264,7 +272,7 @@ def test_a_scheduled_shock_is_armed_in_its_block_and_cancel_all_withdraws_it_bef
     assert sim.armed == [(200 * TS, 250 * TS)]
     sim2 = _FakeSim()
     book2, port2 = _port()
-    port2._queue.put(_cmd("s1", RIG.relevitation.max_command_ttl_s, {"shock": shock}))
+    port2._queue.put(_cmd("s1", RIG.relevitation.max_command_ttl_s, {"shock": shock}, issuer="operator"))
     advance_block(sim2, book2, port2, 100)
     port2._queue.put(_cmd("c", 0.1, {"cancel_all": pb.CancelAll()}))
     for _ in range(3):
