@@ -53,7 +53,11 @@ class Recorder:
 
     RING_CAPACITY = 8192  # samples per topic: ~5 s of raw at 15x real time (daq's frames, truth alike)
     BATCH = 64            # samples taken off one ring before the next ring's turn
-    IDLE_S = 0.002        # the writer's nap when every ring is empty
+    # The writer's nap when every ring is empty. Each wake-up polls every ring (a GIL hand-over and a context
+    # switch each time): at 2 ms, three writers' polling cost more than the recording itself. 10 ms holds ~150
+    # samples per ring at 15x real time (RING_CAPACITY: 8192); a message's log time is when it is taken off
+    # its ring, so it lags its arrival by up to this nap.
+    IDLE_S = 0.010
     DRAIN_LIMIT_S = 10.0  # on stop: what is still arriving after this long is not waited for
 
     def __init__(self, session: zenoh.Session, rig_id: str, writer: RotatingRecorder, *,
