@@ -577,11 +577,20 @@ def validate(msg: Message, *, rig_id: str | None = None) -> None:
     """Raise DecodeError unless `msg` satisfies the contract (optionally for one rig)."""
     if type(msg) not in MAX_PAYLOAD_BYTES:
         raise DecodeError(f"{type(msg).__name__} is not a bus message type")
-    if type(msg) in _BLOCK_PLANS:
+    t = type(msg)
+    if t in _BLOCK_PLANS:
         _check_block_message(msg, rig_id, None, False)
         return
-    _check_generic(msg, type(msg).DESCRIPTOR.name, False)
+    # _check_generic by the type's plan (made once): the same checks, order and messages without asking the
+    # descriptor about every field of every message (a MonitorStatus, 25 a second per monitor: 33 us not 85)
+    plan = _PLANS.get(t)
+    if plan is None:
+        plan = _PLANS[t] = _plan(t.DESCRIPTOR)
+    _check_plan(msg, plan, t.DESCRIPTOR.name)
     _check_specific(msg, rig_id)
+
+
+_PLANS: dict[type[Message], _Plan] = {}  # the bus message types' plans (MAX_PAYLOAD_BYTES: a bounded set)
 
 
 # ---------------------------------------------------------------------------------------------

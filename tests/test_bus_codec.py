@@ -27,6 +27,50 @@ def test_every_message_type_round_trips(msg):
     assert codec.decode(type(msg), codec.encode(msg), rig_id=RIG) == msg
 
 
+def _spoiled(msg):
+    """`msg` and copies spoiled as the generic checks look for: a NaN double, an enum number the schema does not
+    name and an unknown field, at the top level and (where the type has them) inside a nested or repeated message."""
+    out = [msg]
+    for fd in msg.DESCRIPTOR.fields:
+        bad = type(msg)()
+        bad.CopyFrom(msg)
+        if fd.type == fd.TYPE_DOUBLE and not fd.is_repeated:
+            setattr(bad, fd.name, math.nan)
+        elif fd.type == fd.TYPE_ENUM and not fd.is_repeated:
+            setattr(bad, fd.name, 999)
+        elif fd.type == fd.TYPE_MESSAGE and fd.is_repeated and len(getattr(msg, fd.name)) and not \
+                fd.message_type.GetOptions().map_entry:
+            getattr(bad, fd.name)[0].MergeFromString(b"\xf8\x3f\x01")  # field 1023, varint 1: unknown
+        elif fd.type == fd.TYPE_MESSAGE and not fd.is_repeated and msg.HasField(fd.name):
+            getattr(bad, fd.name).MergeFromString(b"\xf8\x3f\x01")
+        else:
+            continue
+        out.append(bad)
+    return out
+
+
+@pytest.mark.parametrize("msg", [m for m in example_messages(RIG) if type(m) not in codec._BLOCK_PLANS],
+                         ids=lambda m: type(m).__name__)
+def test_validate_by_plan_judges_as_the_generic_checks(msg):
+    # validate reads a type's plan made once from its descriptor; _check_generic, the rules read off the descriptor
+    # message by message, is the reference: the same verdict, the same first error
+    name = type(msg).DESCRIPTOR.name
+    plan = codec._plan(type(msg).DESCRIPTOR)
+    for k, m in enumerate(_spoiled(msg)):
+        generic = _first_error(codec._check_generic, m, name, False)
+        assert _first_error(codec._check_plan, m, plan, name) == generic
+        assert (generic is None) == (k == 0)  # the example passes, each spoiled copy fails
+        assert _first_error(codec.validate, m) == generic  # the generic checks come before the specific ones
+
+
+def _first_error(check, *args):
+    try:
+        check(*args)
+    except codec.DecodeError as e:
+        return str(e)
+    return None
+
+
 def test_raw_block_decodes_to_channel_major_float32_array():
     data = np.random.default_rng(0).standard_normal((14, 100)).astype(np.float32)
     arr = codec.block_array(codec.decode(pb.RawBlock, codec.encode(_raw(data))))
