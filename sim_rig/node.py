@@ -46,6 +46,7 @@ OVERLOAD_ISSUERS = 16
 REPORT_PERIOD_S = 1.0
 ECHO_MAX_CHARS = 256         # an id or issuer up to this long is echoed in a rejection; longer is unanswerable
 REASON_MAX_CHARS = 300
+_NOT_YET = object()  # ControllerPort.applied before the first block
 
 
 class TokenBucket:
@@ -112,6 +113,8 @@ class ControllerPort:
         self._rlog = RateLimitedLogger(log)
         self._bucket = TokenBucket(ACK_RATE_HZ, ACK_BURST, clock())
         self.shocks = ShockDriver()
+        # the book's PSSC and SMC commands last set on the simulator (_apply): a new command is a new object
+        self.applied: tuple = (_NOT_YET, _NOT_YET)
         self._intake: deque[tuple[bytes, int, str]] = deque()  # payload, its size, the sender its key names
         self._intake_lock = threading.Lock()
         self._wake = threading.Event()
@@ -372,16 +375,20 @@ SHOCK_WAIT_SAMPLES = 10  # while a pulse is armed but not fired (it waits for it
 def _apply(book: CommandBook, sim, port: ControllerPort, now_s: float, until_s: float, shock_ok: bool = True) -> None:
     """Set the simulator's compensation inputs from the book's live commands, and run the one-off
     actions due before `until_s` (the end of the stretch about to be simulated): at most one
-    shock, and only when `shock_ok` (the driver is free)."""
-    if book.pssc is not None:
-        sim.set_pssc(np.array(book.pssc.amplitudes_a), np.array(book.pssc.phases_rad), True)
-    else:
-        n_axes = len(book.limits.axis_names)
-        sim.set_pssc(np.zeros(n_axes), np.zeros(n_axes), False)
-    if book.smc is not None:
-        sim.set_smc(True, book.smc.epsilon_per_s)
-    else:
-        sim.set_smc(False)
+    shock, and only when `shock_ok` (the driver is free). The compensation inputs are set when the book's
+    commands changed since they were last set (a command, a lapse), not at every block."""
+    pssc, smc = book.pssc, book.smc
+    if port.applied[0] is not pssc or port.applied[1] is not smc:
+        if pssc is not None:
+            sim.set_pssc(np.array(pssc.amplitudes_a), np.array(pssc.phases_rad), True)
+        else:
+            n_axes = len(book.limits.axis_names)
+            sim.set_pssc(np.zeros(n_axes), np.zeros(n_axes), False)
+        if smc is not None:
+            sim.set_smc(True, smc.epsilon_per_s)
+        else:
+            sim.set_smc(False)
+        port.applied = (pssc, smc)
     speed, shocks = book.take_actions(until_s, max_shocks=1 if shock_ok else 0)
     if speed is not None:
         sim.set_speed(speed.setpoint_hz, speed.ramp_hz_per_s)
