@@ -15,6 +15,7 @@ import argparse
 import ipaddress
 import json
 import logging
+import os
 import socket
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -46,6 +47,16 @@ def free_port() -> int:
 SESSION_DEFAULTS: dict[str, str] = {
     "transport/link/tx/queue/size/data": "16",
 }
+
+
+# Zenoh's thread pools (its tokio runtimes), for every process that opens a session through this module: one
+# thread for the reception tasks (rx) instead of Zenoh's two. A client has one link to the router, so a second rx
+# thread only takes turns with the first, and on two cores shared by a fleet's dozens of processes each hand-over
+# is a context switch (perf: a third of the router's samples were the kernel switching its rx/tx threads). Read by
+# Zenoh when its first session opens, so it is set when this module is imported; a ZENOH_RUNTIME in the
+# environment wins (Zenoh's syntax, e.g. '(rx: (worker_threads: 2))').
+ZENOH_RUNTIME_DEFAULT = "(rx: (worker_threads: 1))"
+os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT)
 
 
 def apply_session_defaults(conf: zenoh.Config) -> zenoh.Config:

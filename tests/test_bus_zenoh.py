@@ -289,3 +289,41 @@ def test_a_stop_signal_while_the_main_thread_holds_the_stop_events_lock_still_st
     r = subprocess.run([sys.executable, "-c", STOP_UNDER_LOCK], cwd=REPO, env=env, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "stopped", (r.stdout, r.stderr)
+
+
+RUNTIME_CHILD = textwrap.dedent("""
+    import glob, os, time
+    import zenoh
+    from bus.session import loopback_sessions
+    a, b = loopback_sessions(2)
+    ring = b.declare_subscriber("ambguard/runtime-check", zenoh.handlers.RingChannel(16))
+    got = None
+    for _ in range(200):  # until the route is up: at most 200 x 25 ms
+        a.put("ambguard/runtime-check", b"x")
+        time.sleep(0.025)
+        s = ring.handler.try_recv()
+        if s is not None:
+            got = s.payload.to_bytes()
+            break
+    names = sorted(open(p).read().strip() for p in glob.glob(f"/proc/{os.getpid()}/task/*/comm"))
+    print(os.environ["ZENOH_RUNTIME"], "|", got, "|", " ".join(names), flush=True)
+    a.close(); b.close()
+""")
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="thread names from /proc")
+@pytest.mark.parametrize("given", [None, "(rx: (worker_threads: 2))"])
+def test_sessions_receive_on_one_zenoh_thread_unless_the_environment_says_otherwise(given):
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"} | {"PYTHONPATH": str(REPO)}
+    if given:
+        env["ZENOH_RUNTIME"] = given
+    r = subprocess.run([sys.executable, "-c", RUNTIME_CHILD], cwd=REPO, env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    runtime, got, threads = (p.strip() for p in r.stdout.split("|"))
+    assert got == "b'x'", r.stdout  # data flows, both sessions' links received on the one thread
+    rx = sorted(t for t in threads.split() if t.startswith("rx-"))
+    if given is None:
+        assert runtime == session.ZENOH_RUNTIME_DEFAULT and rx == ["rx-0"], threads
+    else:  # Zenoh's own two rx threads, as asked
+        assert runtime == given and rx == ["rx-0", "rx-1"], threads
