@@ -536,8 +536,9 @@ def _generate_fleet(args: argparse.Namespace) -> int:
 def open_router(config_file: str | None, overrides=()):
     """A Zenoh session in router mode from `config_file` (+ overrides). Refuses any other mode, and an
     access_control section that is off: a plant router without its ACL would let anyone command."""
-    from bus.session import listen_endpoints, make_config, open_config
+    from bus.session import listen_endpoints, make_config, open_config, use_router_runtime
 
+    use_router_runtime()
     conf = make_config(config_file, overrides)
     mode = json.loads(conf.get_json("mode"))
     if mode != "router":

@@ -496,7 +496,7 @@ class Launch:
     def start(self) -> None:
         import zenoh
 
-        from bus.session import apply_session_defaults, loopback_config
+        from bus.session import apply_session_defaults, loopback_config, use_router_runtime
 
         self.out.mkdir(parents=True, exist_ok=True)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -509,6 +509,7 @@ class Launch:
         # a quarter second of the demo's raw and truth at pace 4): a sink that stalls for tens of milliseconds as
         # it starts writing (the recorder opening its file) would otherwise lose blocks to the DROP policy here.
         apply_session_defaults(conf)
+        use_router_runtime()  # the services it starts get the clients' (bus.session.client_environment)
         try:
             self.session = zenoh.open(conf)
         except zenoh.ZError as e:
@@ -549,6 +550,8 @@ class Launch:
                     p.close()
 
     def _launch(self, name: str) -> tuple[Running, list[_Probe]]:
+        from bus.session import client_environment
+
         spec = self.topology.services[name]
         sub = lambda s: substitute(s, self.values)  # noqa: E731
         rig_id = sub(spec.rig_id) if spec.rig_id is not None else self.rig.rig_id
@@ -564,7 +567,7 @@ class Launch:
         try:
             with open(log_path, "wb") as log:  # the child keeps its own copy of the descriptor
                 proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                        env={**client_environment(), "PYTHONUNBUFFERED": "1"})
         except OSError as e:
             for p in probes:
                 p.close()

@@ -56,7 +56,23 @@ SESSION_DEFAULTS: dict[str, str] = {
 # Zenoh when its first session opens, so it is set when this module is imported; a ZENOH_RUNTIME in the
 # environment wins (Zenoh's syntax, e.g. '(rx: (worker_threads: 2))').
 ZENOH_RUNTIME_DEFAULT = "(rx: (worker_threads: 1))"
+# A router's: its accepted links are polled by Zenoh's acceptor thread (acc); their reception runs on that thread
+# too instead of being handed to an rx thread per read (perf: rx 40 %, tx 31 %, acc 18 % of the launcher's router).
+ZENOH_RUNTIME_ROUTER = "(rx: (handover: acc))"
+_RUNTIME_GIVEN = os.environ.get("ZENOH_RUNTIME")  # the environment's own, which wins over both
 os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT)
+
+
+def use_router_runtime() -> None:
+    """Before a process opens its router session: Zenoh's runtime as ZENOH_RUNTIME_ROUTER (unless the environment
+    gave one). Without effect once a session of this process has opened (Zenoh reads it once)."""
+    if _RUNTIME_GIVEN is None:
+        os.environ["ZENOH_RUNTIME"] = ZENOH_RUNTIME_ROUTER
+
+
+def client_environment() -> dict[str, str]:
+    """This process's environment for a service it starts: the clients' ZENOH_RUNTIME, whatever this one uses."""
+    return {**os.environ, "ZENOH_RUNTIME": _RUNTIME_GIVEN or ZENOH_RUNTIME_DEFAULT}
 
 
 def apply_session_defaults(conf: zenoh.Config) -> zenoh.Config:

@@ -292,10 +292,22 @@ def test_a_stop_signal_while_the_main_thread_holds_the_stop_events_lock_still_st
 
 
 RUNTIME_CHILD = textwrap.dedent("""
-    import glob, os, time
+    import glob, json, os, sys, time
     import zenoh
-    from bus.session import loopback_sessions
-    a, b = loopback_sessions(2)
+    from bus import session
+    if sys.argv[1] == "router":  # as the launcher opens its router: a router on loopback, then a client of it
+        session.use_router_runtime()
+        port = session.free_port()
+        conf = session.loopback_config(port)
+        conf.insert_json5("mode", '"router"')
+        a = zenoh.open(conf)
+        c = session.loopback_config(0, [port])
+        c.insert_json5("mode", '"client"')
+        c.insert_json5("listen/endpoints", "[]")
+        b = zenoh.open(c)
+        assert session.client_environment()["ZENOH_RUNTIME"] == (os.environ.get("GIVEN") or session.ZENOH_RUNTIME_DEFAULT)
+    else:
+        a, b = session.loopback_sessions(2)
     ring = b.declare_subscriber("ambguard/runtime-check", zenoh.handlers.RingChannel(16))
     got = None
     for _ in range(200):  # until the route is up: at most 200 x 25 ms
@@ -311,19 +323,35 @@ RUNTIME_CHILD = textwrap.dedent("""
 """)
 
 
+def _runtime_child(role: str, given: str | None) -> tuple[str, str, list[str]]:
+    """(ZENOH_RUNTIME, what arrived, the rx threads) of a child process with two sessions as `role`."""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"} | {"PYTHONPATH": str(REPO)}
+    if given:
+        env["ZENOH_RUNTIME"] = env["GIVEN"] = given
+    r = subprocess.run([sys.executable, "-c", RUNTIME_CHILD, role], cwd=REPO, env=env, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    runtime, got, threads = (p.strip() for p in r.stdout.split("|"))
+    return runtime, got, sorted(t for t in threads.split() if t.startswith("rx-"))
+
+
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="thread names from /proc")
 @pytest.mark.parametrize("given", [None, "(rx: (worker_threads: 2))"])
 def test_sessions_receive_on_one_zenoh_thread_unless_the_environment_says_otherwise(given):
-    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"} | {"PYTHONPATH": str(REPO)}
-    if given:
-        env["ZENOH_RUNTIME"] = given
-    r = subprocess.run([sys.executable, "-c", RUNTIME_CHILD], cwd=REPO, env=env, capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode == 0, r.stderr
-    runtime, got, threads = (p.strip() for p in r.stdout.split("|"))
-    assert got == "b'x'", r.stdout  # data flows, both sessions' links received on the one thread
-    rx = sorted(t for t in threads.split() if t.startswith("rx-"))
+    runtime, got, rx = _runtime_child("peers", given)
+    assert got == "b'x'"  # data flows, both sessions' links received on the one thread
     if given is None:
-        assert runtime == session.ZENOH_RUNTIME_DEFAULT and rx == ["rx-0"], threads
+        assert runtime == session.ZENOH_RUNTIME_DEFAULT and rx == ["rx-0"], rx
     else:  # Zenoh's own two rx threads, as asked
-        assert runtime == given and rx == ["rx-0", "rx-1"], threads
+        assert runtime == given and rx == ["rx-0", "rx-1"], rx
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="thread names from /proc")
+@pytest.mark.parametrize("given", [None, "(rx: (worker_threads: 2))"])
+def test_a_router_receives_on_its_acceptor_thread_and_starts_services_with_the_clients_runtime(given):
+    runtime, got, rx = _runtime_child("router", given)  # the child also checks client_environment()
+    assert got == "b'x'"
+    if given is None:
+        assert runtime == session.ZENOH_RUNTIME_ROUTER and rx == [], rx
+    else:
+        assert runtime == given and rx == ["rx-0", "rx-1"], rx
