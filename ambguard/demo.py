@@ -21,7 +21,6 @@ import numpy as np
 
 from rigconfig import add_rig_arg, load_rig
 
-OPERATOR = "operator"  # the shock is the operator's command: issuer and key cmd/controller/operator (bus/keys.py)
 REQUIRED = ("rig", "daq", "record", "monitor", "relevitate")  # what the story needs of a topology
 MAX_LIVE_LINES = 40           # event lines printed while the demo runs (a bouncing rotor makes many)
 LIVE_KINDS = ("CONTACT_START", "PERSISTENT_CONTACT_ALARM", "CONTACT_END", "RELEVITATION_START",
@@ -207,6 +206,7 @@ def _shock_and_wait(launch, rig, args, live: LiveEvents) -> int:
     wait for the rig to finish its run."""
     from bus import ambguard_pb2 as pb
     from bus import codec, keys
+    from bus.registry import OPERATOR  # the shock is the operator's command: its key and issuer
     from bus.session import Publisher
 
     session = launch.session

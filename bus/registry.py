@@ -47,13 +47,17 @@ TOPICS: dict[str, Topic] = {
     )
 }
 
+# The commanders' roles: each one's command key is cmd/controller/<role> and its identity's role is the same name.
+RELEVITATE = "relevitate"  # the re-levitation supervisor, the one automatic commander
+OPERATOR = "operator"      # the operator's tool; also the one switch of relevitate's mode (cmd/relevitate)
+
 # What each commander may tell the AMB controller (the body of a ControllerCommand on its own key,
 # cmd/controller/<issuer>, which the router's ACL gives to that identity alone): relevitate compensates and
 # cancels; the operator's tool moves a simulated rig (speed, shock) and may cancel everything, the one safe
 # action. Any other issuer, or any other body, the controller refuses (sim_rig.commands.CommandBook).
 CONTROLLER_GRANTS: dict[str, frozenset[str]] = {
-    "relevitate": frozenset({"pssc", "smc", "cancel_all"}),
-    "operator": frozenset({"speed", "shock", "cancel_all"}),
+    RELEVITATE: frozenset({"pssc", "smc", "cancel_all"}),
+    OPERATOR: frozenset({"speed", "shock", "cancel_all"}),
 }
 
 HEALTH_RATE_HZ = 1.0

@@ -47,6 +47,7 @@ from collections.abc import Callable
 
 from bus import ambguard_pb2 as pb
 from bus import codec, keys
+from bus.registry import OPERATOR  # the bus identity whose grant alone puts on cmd/relevitate (ambguard/router.py)
 from bus.service import Service
 from bus.session import Publisher, add_zenoh_args, session_from_args
 from bus.subscriber import RateLimitedLogger, Subscriber, escape
@@ -63,7 +64,6 @@ PRODUCER = "relevitate"
 MODES = ("auto", "advise", "off")
 MODE_OF_WIRE = {pb.SUPERVISOR_MODE_AUTO: "auto", pb.SUPERVISOR_MODE_ADVISE: "advise", pb.SUPERVISOR_MODE_OFF: "off"}
 WIRE_MODE = {v: k for k, v in MODE_OF_WIRE.items()}
-OPERATOR = "operator"  # the bus identity whose grant alone puts on cmd/relevitate (ambguard/router.py)
 DEFAULT_MODE_TIMEOUT_S = 5.0  # the operator's wait for relevitate's ack: a bus round trip, and a service starting
 NOTE_CHARS = 120  # of an issuer or reason carried into an event or the health message (escaped, the rest counted)
 DEFAULT_ACK_TIMEOUT_S = 0.3  # a command's ack crosses the bus and is judged at the next status (0.04 s); under the TTL

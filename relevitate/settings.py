@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 from bus import keys
+from bus.registry import RELEVITATE
 
 METHODS = ("occ", "smc_hold", "pssc", "smc", "pssc_step")  # every method relevitate.methods knows
 MODES = ("auto", "advise", "off")
@@ -43,7 +44,7 @@ class Settings:
     methods: tuple[str, ...] = ("occ", "smc_hold", "pssc")  # fall-back order: attempt k uses methods[min(k, len-1)]
     max_attempts: int = 3
     mode: str = "auto"
-    issuer: str = "relevitate"
+    issuer: str = RELEVITATE
     # PSSC amplitude as a share of the free-whirl current I_m. The paper uses I_m itself; on the
     # packaged rig that is 2.0-2.8 A, above the 2 A bound, and five times the current that cancels
     # the TDB orbit (rigmodel: 0.17-0.20 I_m), so no β releases the rub during compensation
