@@ -18,8 +18,10 @@ from typing import Generic, TypeVar
 import zenoh
 from google.protobuf.message import Message
 
+from bus import ambguard_pb2 as pb
 from bus import codec
 
+BLOCK_TYPES = (pb.RawBlock, pb.FrameBlock, pb.TruthBlock)  # what `blocks=True` reads (codec.decode_block)
 M = TypeVar("M", bound=Message)
 
 log = logging.getLogger("bus.subscriber")
@@ -143,6 +145,11 @@ class Subscriber(Generic[M]):
     10 ms sleep costs several times its CPU when handled back to back with others (cold caches: the
     monitor's decode + FrameInput + core step took 483 us of CPU after a 10 ms sleep, 236 us four at
     a time every 40 ms, 66-89 us in a tight loop).
+
+    With `blocks=True` (sample block types only) the payload is read by `codec.decode_block`, the same
+    checks and errors as `decode`, without building the protobuf message: `handler(block, samples)` gets
+    the `codec.Block` and its (channels, samples) float32 array, read-only: a view of the payload, where
+    `decode` parses the payload once more into upb and the handler copies the samples out of its container.
     """
 
     def __init__(
@@ -157,8 +164,12 @@ class Subscriber(Generic[M]):
         rate_limited: RateLimitedLogger | None = None,
         name: str | None = None,
         worker: bool = True,
+        blocks: bool = False,
     ):
+        if blocks and msg_type not in BLOCK_TYPES:
+            raise TypeError(f"{key}: blocks=True is for sample block types, not {msg_type.__name__}")
         self.key = key
+        self.blocks = blocks
         self.msg_type = msg_type
         self.handler = handler
         self.rig_id = rig_id
@@ -215,8 +226,12 @@ class Subscriber(Generic[M]):
 
     def _take(self, sample) -> None:
         self.received += 1
+        samples = None
         try:
-            msg = codec.decode(self.msg_type, sample.payload.to_bytes(), rig_id=self.rig_id)
+            if self.blocks:
+                msg, samples = codec.decode_block(self.msg_type, sample.payload.to_bytes(), rig_id=self.rig_id)
+            else:
+                msg = codec.decode(self.msg_type, sample.payload.to_bytes(), rig_id=self.rig_id)
         except codec.DecodeError as e:
             self.decode_errors += 1
             self.last_error = str(e)
@@ -233,7 +248,10 @@ class Subscriber(Generic[M]):
         h = msg.header
         self.sequences.update(f"{h.producer}@{h.rig_id}", h.sequence)
         try:
-            self.handler(msg)
+            if samples is None:
+                self.handler(msg)
+            else:
+                self.handler(msg, samples)
         except Exception as e:  # a handler bug must not kill the worker; it is counted
             self.handler_errors += 1
             self.rlog.log(logging.ERROR, f"handler:{self.key}", "handler failed on %s: %r (total %d)",

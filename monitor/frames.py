@@ -28,6 +28,15 @@ def from_frame_block(msg) -> FrameInput:
                       gap_before=int(msg.gap_before))
 
 
+def from_block(block: codec.Block, samples: np.ndarray) -> FrameInput:
+    """A FrameBlock as bus.codec.decode_block gives it (the node's subscriber): the same FrameInput as
+    `from_frame_block` of the decoded message, its samples a copy of its own (float32, writable)."""
+    h = block.header
+    return FrameInput(sequence=int(h.sequence), t0_s=float(h.source_time_s), sample_rate_hz=float(block.sample_rate_hz),
+                      channel_names=block.channel_names, data=samples.copy(),
+                      channel_faults=np.array(block.channel_faults, dtype=np.uint32), gap_before=int(block.gap_before))
+
+
 def frames_from_raw(cal: Calibration, raw: np.ndarray, t0_s: float, sample_rate_hz: float, *,
                     raw_names: Sequence[str] = codec.RAW_CHANNEL_NAMES, block: int = codec.DEFAULT_BLOCK_SAMPLES,
                     daq: DaqCore | None = None, first_sequence: int = 0) -> Iterator[FrameInput]:

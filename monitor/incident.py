@@ -18,6 +18,7 @@ from pathlib import Path
 
 from google.protobuf.message import Message
 
+from bus.codec import Block
 from daq.recording import Embedded
 from rigconfig.schema import Monitor
 
@@ -29,11 +30,12 @@ TIME_EPS_S = 1e-9  # source times are float sums of sample periods: window edges
 
 @dataclass(frozen=True)
 class Item:
-    """One bus message with its source time (the frame's first sample, the event's time)."""
+    """One bus message with its source time (the frame's first sample, the event's time); a sample block
+    may be kept as bus.codec.decode_block gives it (its message is built only when an incident is written)."""
 
     time_s: float
     key: str
-    msg: Message
+    msg: Message | Block
     log_time_ns: int
 
 
@@ -137,5 +139,6 @@ def write_incident(directory: str | Path, embedded: Embedded, inc: Incident, wal
     d.mkdir(parents=True, exist_ok=True)
     path = d / incident_name(embedded.rig_id, inc, wall_s)
     items: Iterable[Item] = sorted(inc.items, key=lambda i: i.log_time_ns)
-    return write_recording(path, embedded, ((i.key, i.msg, i.log_time_ns) for i in items),
+    return write_recording(path, embedded, ((i.key, i.msg.message() if type(i.msg) is Block else i.msg,
+                                             i.log_time_ns) for i in items),
                            end_reason="incident" if inc.complete else "incident cut by stop")

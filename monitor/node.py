@@ -20,12 +20,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 from bus import ambguard_pb2 as pb
-from bus import keys
+from bus import codec, keys
 from bus.service import Service
 from bus.session import add_zenoh_args, session_from_args
 from bus.subscriber import RateLimitedLogger
 from daq.recording import Embedded
 from monitor import wire
+from monitor.frames import from_block
 from monitor.incident import DEFAULT_POST_S, DEFAULT_PRE_S, IncidentCapture, Item, write_incident
 from rigconfig import Rig, add_rig_arg, load_rig
 
@@ -153,7 +154,8 @@ class MonitorNode:
                   "stale_episodes": 0, "incidents": 0}
         self.rlog = RateLimitedLogger(log)
         svc.add_counter_source(self.counters)
-        self.sub = svc.subscribe(self.frames_key, pb.FrameBlock, self.on_frame, name="monitor:frames", worker=False)
+        self.sub = svc.subscribe(self.frames_key, pb.FrameBlock, self.on_block, name="monitor:frames", worker=False,
+                                 blocks=True)
 
     def counters(self) -> dict[str, int]:
         c = dict(self.c)
@@ -165,6 +167,14 @@ class MonitorNode:
 
     # -- input ---------------------------------------------------------------------------------
     def on_frame(self, msg: pb.FrameBlock) -> None:
+        """A decoded FrameBlock message."""
+        self._frame(msg, wire.frame_input)
+
+    def on_block(self, block: codec.Block, samples) -> None:
+        """A FrameBlock as the subscriber reads it (bus.codec.decode_block: no protobuf message built)."""
+        self._frame(block, lambda b: from_block(b, samples))
+
+    def _frame(self, msg, to_input) -> None:
         now = self.clock()
         wall_ns = time.time_ns()
         with self._lock:
@@ -179,7 +189,7 @@ class MonitorNode:
             if self.capture is not None:
                 self._capture(Item(msg.header.source_time_s, self.frames_key, msg, wall_ns))
             try:
-                events = self.core.process(wire.frame_input(msg))
+                events = self.core.process(to_input(msg))
             except Exception as e:  # a frame the core cannot take is counted; the next one is tried
                 self.c["process_errors"] += 1
                 self.rlog.warning("process", "frame %d not processed: %r (total %d)", msg.header.sequence, e,

@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 from helpers import Inbox, wait_for, wait_matching
@@ -152,6 +153,34 @@ def test_a_subscriber_without_a_worker_hands_over_in_the_owners_thread_when_poll
     with pytest.raises(RuntimeError, match="without a worker"):
         with Subscriber(b, keys.raw(RIG), pb.RawBlock, threads.append) as worker_sub:
             worker_sub.poll()
+
+
+def test_a_block_subscriber_hands_over_the_decoded_block_and_its_samples(sessions):
+    """blocks=True: the handler gets codec.decode_block's Block and samples, equal to the message `decode`
+    gives; a bad payload or another rig's block is a decode error as without it; only block types."""
+    a, b = sessions
+    msgs = [example_messages(RIG, s)[0] for s in (1, 2, 4)]  # RawBlocks; 3 is missing
+    got = []
+    sub = Subscriber(b, keys.raw(RIG), pb.RawBlock, lambda blk, x: got.append((blk, x)), rig_id=RIG, worker=False,
+                     blocks=True)
+    try:
+        pub = session.Publisher(a, keys.raw(RIG), pb.RawBlock, drop_when_congested=False)
+        assert wait_matching(pub, 5.0)
+        for m in msgs:
+            pub.put(m)
+        pub.put_bytes(b"\x0a\x03bad")
+        pub.put(example_messages("other-rig", 5)[0])
+        assert wait_for(lambda: sub.poll() >= 0 and sub.received == 5, 5.0), sub.counters()
+        pub.close()
+    finally:
+        sub.close()
+    assert sub.decoded == 3 and sub.decode_errors == 2 and sub.gaps == 1
+    for m, (blk, x) in zip(msgs, got, strict=True):
+        assert isinstance(blk, codec.Block) and blk.message() == m
+        assert blk.header == m.header and blk.channel_names == tuple(m.channel_names)
+        np.testing.assert_array_equal(x, codec.block_array(m))
+    with pytest.raises(TypeError, match="sample block types"):
+        Subscriber(b, keys.events(RIG), pb.Event, got.append, blocks=True)
 
 
 def test_messages_from_another_rig_are_rejected(sessions):
