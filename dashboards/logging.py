@@ -678,6 +678,29 @@ def warm() -> None:
 
     for kind in (SCALARS, POINTS, STRIPS, TEXT, STATE):
         _reference(kind)
+    _types()
+
+
+class _Types:
+    """The Arrow types columns() uses, made once (a type built per send costs as much as a small column)."""
+
+    def __init__(self):
+        import pyarrow as pa
+
+        self.log, self.source = pa.timestamp("ns"), pa.duration("ns")
+        self.f64, self.f32, self.i32 = pa.float64(), pa.float32(), pa.int32()
+
+
+_TYPES: _Types | None = None
+_OFFSETS: dict[tuple[int, int], object] = {}  # (rows, step) -> the int32 offsets array 0, step, ..., rows * step
+_OFFSETS_MAX = 512  # distinct (rows, step) kept: the sends of a live view repeat a few dozen sizes
+
+
+def _types() -> _Types:
+    global _TYPES
+    if _TYPES is None:
+        _TYPES = _Types()
+    return _TYPES
 
 
 def _buffer_array(arrow_type, values: np.ndarray):
@@ -688,9 +711,14 @@ def _buffer_array(arrow_type, values: np.ndarray):
 
 
 def _offsets(n: int, step: int = 1):
-    import pyarrow as pa
-
-    return _buffer_array(pa.int32(), np.arange(0, n * step + 1, step, dtype=np.int32))
+    """Arrow arrays are immutable: one offsets array serves every column of the same length and step."""
+    key = (n, step)
+    a = _OFFSETS.get(key)
+    if a is None:
+        if len(_OFFSETS) >= _OFFSETS_MAX:
+            _OFFSETS.clear()
+        a = _OFFSETS[key] = _buffer_array(_types().i32, np.arange(0, n * step + 1, step, dtype=np.int32))
+    return a
 
 
 def columns(rows: Rows) -> tuple[list, list]:
@@ -698,18 +726,19 @@ def columns(rows: Rows) -> tuple[list, list]:
     import pyarrow as pa
 
     n = len(rows)
-    indexes = [_Index(TL_LOG, _buffer_array(pa.timestamp("ns"), np.asarray(rows.log_ns, dtype=np.int64)))]
+    ty = _types()
+    indexes = [_Index(TL_LOG, _buffer_array(ty.log, np.asarray(rows.log_ns, dtype=np.int64)))]
     if rows.source_ns is not None:
-        indexes.insert(0, _Index(TL_SOURCE, _buffer_array(pa.duration("ns"), np.asarray(rows.source_ns, dtype=np.int64))))
+        indexes.insert(0, _Index(TL_SOURCE, _buffer_array(ty.source, np.asarray(rows.source_ns, dtype=np.int64))))
     ref = _reference(rows.kind)
     if rows.kind == SCALARS:
         v = np.asarray(rows.values, dtype=np.float64)
         k = 1 if v.ndim == 1 else v.shape[1]
         (desc, t), = ref
-        cols = [_Column(desc, pa.ListArray.from_arrays(_offsets(n, k), _buffer_array(pa.float64(), v.ravel()), type=t))]
+        cols = [_Column(desc, pa.ListArray.from_arrays(_offsets(n, k), _buffer_array(ty.f64, v.ravel()), type=t))]
     elif rows.kind == POINTS:
         (desc, t), = ref
-        pts = pa.FixedSizeListArray.from_arrays(_buffer_array(pa.float32(), np.asarray(rows.values, np.float32).ravel()),
+        pts = pa.FixedSizeListArray.from_arrays(_buffer_array(ty.f32, np.asarray(rows.values, np.float32).ravel()),
                                                 type=t.value_type)
         cols = [_Column(desc, pa.ListArray.from_arrays(_offsets(n), pts, type=t))]
     elif rows.kind == STRIPS:
@@ -720,8 +749,8 @@ def columns(rows: Rows) -> tuple[list, list]:
             lens = np.fromiter((len(x) for x in rows.values), dtype=np.int32, count=n)
             flat = np.concatenate(rows.values).astype(np.float32, copy=False).ravel()
             offsets = np.concatenate([[0], np.cumsum(lens)]).astype(np.int32)
-        pts = pa.FixedSizeListArray.from_arrays(_buffer_array(pa.float32(), flat), type=t.value_type.value_type)
-        strips = pa.ListArray.from_arrays(_buffer_array(pa.int32(), offsets), pts, type=t.value_type)
+        pts = pa.FixedSizeListArray.from_arrays(_buffer_array(ty.f32, flat), type=t.value_type.value_type)
+        strips = pa.ListArray.from_arrays(_buffer_array(ty.i32, offsets), pts, type=t.value_type)
         cols = [_Column(desc, pa.ListArray.from_arrays(_offsets(n), strips, type=t))]
     elif rows.kind in (TEXT, STATE):
         texts = [list(rows.values)] + ([list(rows.levels or ["INFO"] * n)] if rows.kind == TEXT else [])

@@ -12,6 +12,7 @@ Servers this node starts bind loopback only.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import socket
 import subprocess
@@ -35,14 +36,23 @@ log = logging.getLogger("dashboards.view")
 SERVICE = "view"
 LATE_MS = 1000  # a flush whose newest sample is older than this counts as late (the view falls behind)
 FUTURE_NS = 1_000_000_000  # a header wall time further ahead than this is not believed (the lag would read 0)
+# How often each kind of row goes to Rerun. Each send (one entity's columns) costs some 40-80 us of this process's
+# CPU whatever its rows, and a rig's view has some 170 entities: sends, not rows, are its cost. So each kind goes
+# as often as a dashboard needs to see it: the 10 kHz signals (frames, truth: time series and orbits), states and
+# text (contact, alarms, events, commands) 5 times a second, which a plot redrawn at that rate shows as motion and
+# an alarm reaches the screen within a human's reaction time; the monitor's status numbers (trend values that the
+# monitor itself updates at 20 Hz over windows of several turns) once a second, an operator display's usual
+# refresh; the services' Health counters (diagnostics, published once a second) every 5 s.
+FLUSH_S, STATUS_FLUSH_S, HEALTH_FLUSH_S = 0.2, 1.0, 5.0
 
 
 class LiveView:
     """Messages in from any thread (`on_message`), Rerun out on `tick()` when the flush period is due.
     The clock is passed in (wall ns: lag is measured against the producers' header wall time)."""
 
-    def __init__(self, layout: RigLayout, out: RerunOut, *, decimate: int = 10, flush_s: float = 0.1,
-                 status_flush_s: float = 0.5, clock=time.time_ns, max_pending_blocks: int = 2000):
+    def __init__(self, layout: RigLayout, out: RerunOut, *, decimate: int = 10, flush_s: float = FLUSH_S,
+                 status_flush_s: float = STATUS_FLUSH_S, health_flush_s: float = HEALTH_FLUSH_S, clock=time.time_ns,
+                 max_pending_blocks: int = 2000):
         self.conv = dlog.Converter(layout, decimate=decimate)
         dlog.warm()  # the first flush must not pay for the imports and reference types
         self.batcher = dlog.BlockBatcher(max_blocks=10**9)  # drained on each flush
@@ -53,6 +63,11 @@ class LiveView:
         self.status_flush_ns = int(max(status_flush_s, flush_s) * 1e9)
         self._slow: list[dlog.Rows] = []
         self._next_slow_ns = 0
+        # Health's counters (some 80 entities of one rig's services, each a row a second) less often still: they
+        # are a service's diagnostics, not the rig's state; a service's state and message go with every flush.
+        self.health_flush_ns = int(max(health_flush_s, flush_s) * 1e9)
+        self._health: list[dlog.Rows] = []
+        self._next_health_ns = 0
         self.clock = clock
         self.max_pending_blocks = max_pending_blocks
         self._lock = threading.Lock()
@@ -90,7 +105,30 @@ class LiveView:
                     self._convert_failed(msg, e)
                     return
                 for r in rows:
-                    (self._slow if r.kind in (dlog.SCALARS, dlog.POINTS) else self._rows).append(r)
+                    if r.kind not in (dlog.SCALARS, dlog.POINTS):
+                        self._rows.append(r)
+                    elif r.source_ns is None:  # log time only: Health's counters
+                        self._health.append(r)
+                    else:
+                        self._slow.append(r)
+
+    def on_block(self, block, samples) -> None:
+        """A FrameBlock or TruthBlock as the subscriber's `blocks=True` hands it over (codec.decode_block): its
+        codec.Block and its (C, n) samples, a view of the payload, batched as they are (no protobuf message)."""
+        now = self.clock()
+        with self._lock:
+            self.c["messages"] += 1
+            why = dlog.unshowable(block)
+            if why is not None:
+                self._convert_failed(block, ValueError(why))
+                return
+            if len(self.batcher) >= self.max_pending_blocks:
+                self.c["dropped_blocks"] += 1
+                return
+            self.batcher.add(block, now, samples)
+            self.c["blocks"] += 1
+            if block.header.wall_time_ns <= now + FUTURE_NS:
+                self._newest_wall_ns = max(self._newest_wall_ns, block.header.wall_time_ns)
 
     def _convert_failed(self, msg, e: Exception) -> None:
         """Under the lock."""
@@ -127,6 +165,10 @@ class LiveView:
                 self._next_slow_ns = now + self.status_flush_ns
                 rows.extend(self._slow)
                 self._slow = []
+            if force or now >= self._next_health_ns:
+                self._next_health_ns = now + self.health_flush_ns
+                rows.extend(self._health)
+                self._health = []
             for run in runs:
                 rows.extend(self._blocks(run))
             newest = self._newest_wall_ns
@@ -179,7 +221,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--decimate", type=int, default=None, metavar="N",
                         help="min/max envelope of each N samples of the 10 kHz signals (default 10 with a viewer, "
                              "1 with only --save)")
-    parser.add_argument("--flush-s", type=float, default=0.1, help="send to Rerun this often (s, default 0.1)")
+    parser.add_argument("--flush-s", type=float, default=FLUSH_S,
+                        help=f"send blocks, states and text to Rerun this often (s, default {FLUSH_S}; the monitor's "
+                             f"numbers go every {STATUS_FLUSH_S:g} s, Health's counters every {HEALTH_FLUSH_S:g} s)")
     parser.add_argument("--duration-s", type=float, default=None, help="stop after this time (s)")
     add_zenoh_args(parser)
 
@@ -286,13 +330,22 @@ def run(args: argparse.Namespace) -> int:
             with svc:
                 # No worker thread per topic: the loop takes what each ring holds before it flushes, one wake-up
                 # for all of it (frames and truth come at 100 a second each; bus.subscriber, worker=False).
-                subs = [svc.subscribe(key, mt, view.on_message, capacity=4096, worker=False)
+                # Blocks read by codec.decode_block (bus.subscriber, blocks=True): no protobuf message built, the
+                # samples a view of the payload until the flush converts them.
+                subs = [svc.subscribe(key, mt, view.on_block, capacity=4096, worker=False, blocks=True)
+                        if mt in (pb.FrameBlock, pb.TruthBlock) else
+                        svc.subscribe(key, mt, view.on_message, capacity=4096, worker=False)
                         for key, mt in subscriptions(rig_id)]
                 for n in notes:
                     print(f"view {rig_id}: {n}", flush=True)
                 svc.ready()
                 deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
-                while not svc.stop_event.wait(min(args.flush_s, 0.05)):
+                # gc.freeze: what start-up built (modules, Rerun, Zenoh, the static items: most of the heap) is
+                # left out of every later collection, which otherwise walks all of it for the conversion's garbage
+                gc.collect()
+                gc.freeze()
+                # wake-ups: each takes what the rings hold; a flush comes at most half its period late
+                while not svc.stop_event.wait(min(args.flush_s / 2, 0.1)):
                     for sub in subs:
                         sub.poll()
                     view.tick()
