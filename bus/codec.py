@@ -8,9 +8,10 @@ the checks are about shape, version, identity and finiteness, never about plausi
 from __future__ import annotations
 
 import math
+import operator
 import struct
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple, TypeVar
 
 import numpy as np
@@ -461,12 +462,46 @@ def _plan(d, skip: frozenset[str] = frozenset()) -> _Plan:
     return _Plan(tuple(out))
 
 
+class _Quick(NamedTuple):
+    """A plan's rules at a glance: its single float fields read in one call (their sum is finite only if
+    every one is: a NaN or an infinity makes it not), its single enum fields with their known numbers,
+    and its other fields (repeated ones, messages) as the plan lists them."""
+
+    floats: Callable[[Message], tuple] | None
+    enums: tuple[tuple[str, frozenset], ...]
+    rest: tuple[tuple[str, str, bool, object], ...]
+
+
+_QUICK: dict[int, tuple[_Plan, _Quick]] = {}  # id(plan) -> (the plan, kept so that the id stays its own; its _Quick)
+
+
+def _quick(plan: _Plan) -> _Quick:
+    floats = tuple(f[0] for f in plan.fields if f[1] == "float" and not f[2])
+    read = None
+    if len(floats) > 1:
+        read = operator.attrgetter(*floats)
+    elif floats:
+        read = lambda m, name=floats[0]: (getattr(m, name),)  # noqa: E731
+    got = _Quick(read, tuple((f[0], f[3][0]) for f in plan.fields if f[1] == "enum" and not f[2]),
+                 tuple(f for f in plan.fields if f[2] or f[1] == "message"))
+    _QUICK[id(plan)] = (plan, got)
+    return got
+
+
 def _check_plan(msg: Message, plan: _Plan, path: str) -> None:
-    """_check_generic by a plan: the same rules, order and messages."""
+    """_check_generic by a plan: the same rules, order and messages. When the single float and enum
+    fields all pass at a glance (_Quick) only the others are gone through; else every field in the
+    plan's order, so the first to fail is named as before."""
     unknown = UnknownFieldSet(msg)
     if len(unknown):
         raise DecodeError(f"{path}: unknown fields (numbers {sorted({f.field_number for f in unknown})})")
-    for name, kind, repeated, detail in plan.fields:
+    got = _QUICK.get(id(plan))
+    q = _quick(plan) if got is None else got[1]
+    fields = q.rest
+    if (q.floats is not None and not math.isfinite(sum(q.floats(msg)))) or \
+            not all(getattr(msg, name) in known for name, known in q.enums):
+        fields = plan.fields
+    for name, kind, repeated, detail in fields:
         if kind == "message":
             if repeated:
                 for i, item in enumerate(getattr(msg, name)):
@@ -654,8 +689,22 @@ def _varint_bytes(n: int) -> bytes:
     return _SMALL_VARINTS[n] if n < 16384 else _varint(n)
 
 
-def _all_finite(flat: np.ndarray) -> bool:
-    return bool(np.isfinite(flat).all())
+_ZEROS: dict[tuple[int, str], np.ndarray] = {}  # (size, dtype) -> zeros, for _all_finite
+
+
+def _all_finite(data: np.ndarray) -> bool:
+    """Every sample finite? In one call for floating samples: the dot product with zeros is 0 if they all
+    are and NaN if one is NaN or infinite (x * 0 is NaN only for those), and never overflows."""
+    dt = data.dtype
+    if dt.kind != "f":
+        return bool(np.isfinite(data).all())
+    key = (data.size, dt.str)
+    zeros = _ZEROS.get(key)
+    if zeros is None:
+        if len(_ZEROS) >= _CACHE_MAX:
+            _ZEROS.clear()
+        zeros = _ZEROS[key] = np.zeros(data.size, dt)
+    return not math.isnan(np.vdot(data, zeros))
 
 
 def _nan_explained(data: np.ndarray, faults: bytes) -> bool:

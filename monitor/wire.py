@@ -39,23 +39,45 @@ def _enum(table: dict, value: str, what: str) -> int:
         raise ValueError(f"monitor {what} {value!r} has no bus value (known: {', '.join(map(str, table))})") from None
 
 
-def plane_status(p: api.PlaneState) -> pb.PlaneStatus:
-    msg = pb.PlaneStatus(plane=p.plane, kind=_enum(_PLANE_KINDS, p.kind, "plane kind"),
-                         contact=pb.ContactState.Value(f"CONTACT_STATE_{p.contact}"),
-                         mode=pb.ContactMode.Value(f"CONTACT_MODE_{p.mode.upper()}"),
-                         zone=pb.IsoZone.Value(f"ISO_ZONE_{p.zone}"),
-                         sensor_fault=bool(p.sensor_fault), armed=bool(p.armed), valid=True)
+def _value(enum, table: dict, prefix: str, name: str) -> int:
+    """`enum.Value(prefix + name)`, looked up in `table` (name -> number) first."""
+    v = table.get(name)
+    return enum.Value(prefix + name) if v is None else v  # an unknown name: the enum's own error
+
+
+_CONTACTS = {n.removeprefix("CONTACT_STATE_"): v for n, v in pb.ContactState.items()}
+_MODES = {n.removeprefix("CONTACT_MODE_"): v for n, v in pb.ContactMode.items()}
+_ZONES = {n.removeprefix("ISO_ZONE_"): v for n, v in pb.IsoZone.items()}
+
+
+def _plane_fields(p: api.PlaneState) -> dict:
+    """A PlaneStatus's fields as keyword arguments: the message is built in one call (or added to its
+    status's list in place) rather than field by field, the same fields set to the same values."""
+    kw = {"plane": p.plane, "kind": _enum(_PLANE_KINDS, p.kind, "plane kind"),
+          "contact": _value(pb.ContactState, _CONTACTS, "CONTACT_STATE_", p.contact),
+          "mode": _value(pb.ContactMode, _MODES, "CONTACT_MODE_", p.mode.upper()),
+          "zone": _value(pb.IsoZone, _ZONES, "ISO_ZONE_", p.zone),
+          "sensor_fault": bool(p.sensor_fault), "armed": bool(p.armed)}
+    valid = True
+    isfinite = math.isfinite
     for name in _PLANE_DOUBLES:
         v = float(getattr(p, name))
-        if math.isfinite(v):
-            setattr(msg, name, v)
+        if isfinite(v):
+            kw[name] = v
         else:
-            msg.valid = False
+            valid = False
+    kw["valid"] = valid
     for name in _PLANE_OPTIONAL:
-        v = _finite_or_none(getattr(p, name, None))
+        v = getattr(p, name, None)
         if v is not None:
-            setattr(msg, name, v)
-    return msg
+            v = float(v)
+            if isfinite(v):
+                kw[name] = v
+    return kw
+
+
+def plane_status(p: api.PlaneState) -> pb.PlaneStatus:
+    return pb.PlaneStatus(**_plane_fields(p))
 
 
 def _finite_or_none(v) -> float | None:
@@ -69,9 +91,14 @@ def status_message(s: api.StatusSnapshot, rig_id: str, sequence: int, *, valid: 
         header=codec.make_header(rig_id, sequence, s.time_s, PRODUCER, valid=valid, wall_time_ns=wall_time_ns),
         speed_hz=s.speed_hz if math.isfinite(s.speed_hz) else 0.0,
         speed_source=_enum(_SPEED_SOURCES, s.speed_source, "speed source"),
-        contact=pb.ContactState.Value(f"CONTACT_STATE_{s.contact}"),
-        planes=[plane_status(p) for p in s.planes], tdbs=[plane_status(p) for p in s.tdbs],
+        contact=_value(pb.ContactState, _CONTACTS, "CONTACT_STATE_", s.contact),
         active_alarms=list(s.active_alarms))
+    add = msg.planes.add
+    for p in s.planes:
+        add(**_plane_fields(p))
+    add = msg.tdbs.add
+    for p in s.tdbs:
+        add(**_plane_fields(p))
     if s.advisory is not None:
         a = s.advisory
         adv = msg.advisory

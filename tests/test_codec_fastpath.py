@@ -339,3 +339,19 @@ def test_a_raw_stream_seen_valid_still_has_each_header_checked():
         assert _outcome(lambda w=wire: codec.decode_block(pb.RawBlock, w)) == _outcome(
             lambda w=wire: codec.decode(pb.RawBlock, w))
     assert codec.decode_block(pb.RawBlock, good, rig_id=RIG)[0].payload is good
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, ">f4", np.float16])
+def test_the_finite_check_agrees_with_isfinite_at_every_sample_even_at_the_largest_values(dtype):
+    """codec._all_finite (the scanner's and encode_block's check, one dot product with zeros) against
+    numpy's isfinite: the largest finite values of the type (their squares or sums would overflow) pass,
+    one NaN or infinity at any sample of a (channels, samples) block fails."""
+    big = np.full((3, 5), np.finfo(dtype).max, dtype=dtype)
+    big[1] *= -1
+    assert codec._all_finite(big) and codec._all_finite(big.ravel()) and codec._all_finite(big[:, ::2])
+    for bad in (np.nan, np.inf, -np.inf):
+        for i in range(big.size):
+            x = big.copy()
+            x.flat[i] = bad
+            assert not codec._all_finite(x) and not codec._all_finite(x.ravel())
+    assert codec._all_finite(np.arange(6).reshape(2, 3))  # integers: always finite
