@@ -67,6 +67,9 @@ MAX_BLOCK_SAMPLES = 10_000  # a block of at most 1 s at 10 kHz (bus.codec's payl
 LOSS_COUNTERS = (("daq", "gaps", "daq_raw_gaps"), ("monitor", "gaps", "monitor_frame_gaps"),
                  ("record", "gaps", "record_gaps"), ("record", "queue_overflows", "record_overflows"))
 _RIG_ID_LINE = re.compile(r"^rig_id:[ \t]*\S.*$", re.M)
+# The view (a dashboard, DROP on every input) yields the cores to the rigs, daq, monitors, recorder and router
+# when the fleet loads the machine: its rows can wait, a rig's blocks cannot.
+VIEW_NICE = 10
 CERTS = "certs"  # with --acl: the fleet's certificates and usrpwd files, below the output folder
 
 
@@ -117,7 +120,7 @@ def fleet_topology_text(n: int, rigs_dir: str, *, pace: str = "1", speed_hz: flo
                             "args": ["--rig", f"${{rigs}}/{ids[0]}.yaml", "--save", f"${{out}}/view-{ids[0]}.rrd",
                                      "--decimate", "10"],
                             "after": [f"rig-{ids[0].removeprefix('rig-')}"], "ready": {"token": "view"},
-                            "identity": "view"}
+                            "identity": "view", "nice": VIEW_NICE}
     for spec in services.values():  # the services of one rig connect as that rig's identity
         if spec["identity"] in PER_RIG:
             spec["identity"] = rig_identity(spec["identity"], spec["rig_id"])

@@ -59,6 +59,11 @@ _REF = re.compile(r"\$(?:\$|\{([^{}]*)\})")
 _HOST = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*")
 
 
+def _niced(nice: int):
+    """Popen's preexec_fn for a service of this niceness (None for 0: nothing to run in the child)."""
+    return (lambda: os.nice(nice)) if nice else None
+
+
 class TopologyError(ConfigError):
     """A topology file that is unreadable, malformed or inconsistent; the message names file and dotted key."""
 
@@ -108,6 +113,10 @@ class Service(BaseModel):
     stop_timeout_s: PositiveSeconds = 20.0  # then SIGKILL
     # For the service units of a deployment; the launcher starts local services only and never restarts.
     restart: Literal["never", "on-failure", "always"] = "never"
+    # CPU niceness, 0 (the default) to 19: a service that can wait (a dashboard) yields the cores to the
+    # monitoring chain when the machine is loaded. The launcher starts it so; units get Nice= (compose: the
+    # same CPU weight as cpu_shares).
+    nice: int = Field(0, ge=0, le=19)
     host: str = "localhost"
     identity: str | None = None           # Zenoh identity (ACL subject: TLS common name or user)
 
@@ -567,7 +576,8 @@ class Launch:
         try:
             with open(log_path, "wb") as log:  # the child keeps its own copy of the descriptor
                 proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                        env={**client_environment(), "PYTHONUNBUFFERED": "1"})
+                                        env={**client_environment(), "PYTHONUNBUFFERED": "1"},
+                                        preexec_fn=_niced(spec.nice))
         except OSError as e:
             for p in probes:
                 p.close()

@@ -280,6 +280,7 @@ def systemd_unit(topo: Topology, name: str, site: Site, names_here: list[str], h
               "DynamicUser=yes", f"StateDirectory=ambguard/{name}", f"CacheDirectory=ambguard/{name}",
               f"WorkingDirectory=%S/ambguard/{name}", f"LoadCredential={cred}:{cred_file}",
               f"MemoryMax={limits.memory_max}", f"CPUQuota={limits.cpu_percent}%", f"TasksMax={limits.tasks_max}",
+              *([f"Nice={spec.nice}"] if spec.nice else []),
               "NoNewPrivileges=yes", "ProtectSystem=strict", "ProtectHome=yes", "PrivateTmp=yes", "PrivateDevices=yes",
               "ProtectKernelTunables=yes", "ProtectKernelModules=yes", "ProtectControlGroups=yes",
               "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6", "LockPersonality=yes", "UMask=0027",
@@ -296,6 +297,16 @@ def systemd_target(topo: Topology, names_here: list[str], host: str | None, how:
 
 
 # -- compose -------------------------------------------------------------------------------------------------
+
+
+# Linux's CFS weight of a task per niceness 0..19 (sched_prio_to_weight in kernel/sched/core.c); 1024, the
+# weight of nice 0, is also a container's default cpu_shares.
+NICE_WEIGHTS = (1024, 820, 655, 526, 423, 335, 272, 215, 172, 137, 110, 87, 70, 56, 45, 36, 29, 23, 18, 15)
+
+
+def cpu_shares(nice: int) -> int:
+    """A container's CPU weight that its processes would have at this niceness against others at 0."""
+    return NICE_WEIGHTS[nice]
 
 
 def compose_file(topo: Topology, names_here: list[str], site: Site, how: str, overrides: Mapping[str, str] = {}) -> str:
@@ -322,6 +333,8 @@ def compose_file(topo: Topology, names_here: list[str], site: Site, how: str, ov
                 "mem_limit": limits.memory_max.lower(), "cpus": round(limits.cpu_percent / 100, 2),
                 "pids_limit": limits.tasks_max, "stop_signal": spec.stop_signal,
                 "stop_grace_period": f"{spec.stop_timeout_s:g}s"}
+        if spec.nice:
+            svc["cpu_shares"] = cpu_shares(spec.nice)
         if spec.command in NOTIFYING:
             rig_id = _values(topo, site, name, "compose", overrides)["rig_id"]
             token = spec.ready.token or name

@@ -153,10 +153,20 @@ def _stopped_at(log: Path, service: str) -> str:
     return m.group(1)
 
 
+def _nice_of(pid: int) -> int:
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return int(stat[stat.rindex(")") + 2:].split()[16])  # field 19 of proc(5): nice
+
+
 def test_a_small_topology_becomes_ready_on_the_bus_and_stops_cleanly_in_reverse_order(tmp_path):
     lines = []
-    launch = Launch(_parse(BASE), out=tmp_path, report=lines.append)
+    niced = BASE.replace("    command: daq\n", "    command: daq\n    nice: 7\n")
+    launch = Launch(_parse(niced), out=tmp_path, report=lines.append)
     with launch as run:
+        # daq runs at the stanza's niceness (on top of this process's), the recorder at this process's
+        own = os.nice(0)
+        assert _nice_of(run.services["daq"].proc.pid) == min(19, own + 7)
+        assert _nice_of(run.services["record"].proc.pid) == own
         # Seen by a client of its own: both services' tokens are on the bus once the launch returns.
         with zenoh.open(make_config(None, ['mode:"client"', f'connect/endpoints:["tcp/127.0.0.1:{run.port}"]'])) as s:
             def tokens():

@@ -270,3 +270,20 @@ def test_the_compose_file_runs_the_same_commands_with_limits_secrets_and_restart
     mon = yaml.safe_load(units.generate(topo, "compose", host="amb-mon")["plant.compose.yaml"])
     assert list(mon["services"]) == ["monitor", "relevitate"] and "depends_on" not in mon["services"]["monitor"]
     assert mon["services"]["relevitate"]["depends_on"] == {"monitor": {"condition": "service_started"}}
+
+
+def test_a_niced_service_gets_nice_in_its_unit_and_the_same_cpu_weight_in_compose():
+    doc = yaml.safe_load(PLANT.read_text())
+    doc["services"]["view"]["nice"] = 10
+    topo = parse_topology(yaml.safe_dump(doc), "plant.yaml + view nice 10")
+    files = units.generate(topo)
+    for name in topo.services:
+        service = unit_sections(files[units.unit_name(topo, name)])["Service"]
+        assert [v for k, v in service if k == "Nice"] == (["10"] if name == "view" else [])
+    compose = yaml.safe_load(units.generate(topo, "compose")["plant.compose.yaml"])["services"]
+    # sched_prio_to_weight (kernel/sched/core.c): a nice-10 task weighs 110 against 1024 at nice 0
+    assert compose["view"]["cpu_shares"] == 110
+    assert all("cpu_shares" not in c for n, c in compose.items() if n != "view")
+    doc["services"]["view"]["nice"] = 20
+    with pytest.raises(TopologyError, match=r"services\.view\.nice"):
+        parse_topology(yaml.safe_dump(doc), "plant.yaml + view nice 20")
