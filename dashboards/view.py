@@ -1,7 +1,8 @@
 """`ambguard view`: the live dashboard. Subscribes to one rig on the bus and streams it to a Rerun viewer and/or an .rrd file.
 
-A thin node: Subscribers (bus.subscriber, one worker thread each) hand decoded messages to `LiveView`,
-which batches blocks, converts them with dashboards.logging and sends columns every `--flush-s`; its
+A thin node: Subscribers (bus.subscriber, polled by the node's loop; blocks read by codec.decode_block) hand
+decoded messages to `LiveView`, which batches blocks, converts them with dashboards.logging and sends columns
+every `--flush-s` (the monitor's numbers and Health's counters less often: FLUSH_S and the periods below); its
 lag (wall age of the newest sample sent) and counters go out in the service's Health
 (`ambguard/<rig>/health/view/stats`). Sinks: a spawned native viewer (default), `--connect URL`,
 `--serve-web` (a web viewer on loopback), `--save FILE.rrd`; any combination. A viewer gets the
