@@ -32,7 +32,8 @@ The soak runs the fleet for `--minutes` per N and measures, per N:
 - latency from a rig block to the monitor's status: the status's header wall time minus the wall time the rig put
   in the header of the block whose last sample the status is at (both this machine's clock). A status is due every
   50 ms (20 Hz), so this includes up to one status period of waiting;
-then the largest N that held with zero loss. Figures on a machine shared with other work are pessimistic: the
+then the largest N that held: zero loss, and at --pace 1 the rigs at MIN_DATA_RATE of real time or more.
+Figures on a machine shared with other work are pessimistic: the
 table carries the load average and the CPU the rest of the machine used.
 """
 
@@ -70,6 +71,8 @@ _RIG_ID_LINE = re.compile(r"^rig_id:[ \t]*\S.*$", re.M)
 # The view (a dashboard, DROP on every input) yields the cores to the rigs, daq, monitors, recorder and router
 # when the fleet loads the machine: its rows can wait, a rig's blocks cannot.
 VIEW_NICE = 10
+# At --pace 1 the rigs' mean data rate (simulated over wall seconds) must be at least this for N to hold.
+MIN_DATA_RATE = 0.98
 CERTS = "certs"  # with --acl: the fleet's certificates and usrpwd files, below the output folder
 
 
@@ -361,9 +364,23 @@ class SoakResult:
     cores: int = 0
     acl: bool = False                       # through the fleet's ACL router, each service as its identity
 
+    real_time: bool = False                 # the rigs ran at --pace 1: then they must keep MIN_DATA_RATE
+
+    @property
+    def fell_behind(self) -> bool:
+        """At --pace 1, the rigs published less than MIN_DATA_RATE of real time: a simulated rig that falls behind
+        publishes less than a real one would, so the machine did not carry N."""
+        return self.real_time and self.data_rate < MIN_DATA_RATE
+
     @property
     def holds(self) -> bool:
-        return self.ok and sum(self.lost.values()) == 0
+        return self.ok and sum(self.lost.values()) == 0 and not self.fell_behind
+
+    @property
+    def why_not(self) -> str:
+        if self.problem:
+            return self.problem
+        return f"the rigs kept {self.data_rate:.3f}x of real time (< {MIN_DATA_RATE:g})" if self.fell_behind else ""
 
 
 def _counter(h, name: str) -> int:
@@ -468,6 +485,7 @@ def soak_once(n: int, minutes: float, out: Path, *, pace: str = "1", view: bool 
     # figures
     rate = data_rates(baseline, at_end, ids, max(1e-9, window_s + t_start - t_baseline), base_rig, block_samples)
     res.data_rate = sum(rate.values()) / len(rate) if rate else math.nan
+    res.real_time = pace == "1"
     total_cpu = 0.0
     for name, pts in samples.items():
         cmd = topo.services[name].command if name in topo.services else "router"
@@ -557,7 +575,7 @@ def summary_table(results: list[SoakResult]) -> str:
                     f"{_f(lat.get('max', math.nan), '.0f')} | {_f(r.fleet_cpu_percent, '.0f')} | "
                     f"{_f(r.data_rate, '.2f')} | {_f(r.rig_cpu_percent)} | {_f(r.rigs_per_cores)} on {r.cores} | "
                     f"{_f(r.machine_cpu_percent, '.0f')} | {'/'.join(str(x) for x in r.load_avg) or '-'} | "
-                    f"{'yes' if r.holds else 'NO' + (': ' + r.problem if r.problem else '')} |")
+                    f"{'yes' if r.holds else 'NO' + (': ' + r.why_not if r.why_not else '')} |")
     return "\n".join(rows)
 
 

@@ -267,3 +267,15 @@ def test_a_fleet_of_two_rigs_runs_through_one_acl_router_and_is_measured(tmp_pat
         assert keys.raw(rid) in seqs and keys.status(rid) in seqs
     table = fleet.summary_table([res])
     assert table.splitlines()[2].startswith("| 2 | 0.25 | ")
+
+
+def test_a_fleet_whose_rigs_fell_behind_real_time_does_not_hold():
+    """No sequence number lost is not enough at --pace 1: rigs that published less than MIN_DATA_RATE of real
+    time were not carried by the machine (at another pace the rate says nothing)."""
+    kept = fleet.SoakResult(rigs=10, minutes=10, lost={"rig-01": 0}, data_rate=1.0, real_time=True)
+    behind = fleet.SoakResult(rigs=10, minutes=10, lost={"rig-01": 0}, data_rate=0.95, real_time=True)
+    as_fast = fleet.SoakResult(rigs=10, minutes=10, lost={"rig-01": 0}, data_rate=0.95, real_time=False)
+    assert kept.holds and as_fast.holds and not behind.holds
+    assert fleet.MIN_DATA_RATE > 0.95
+    row = fleet.summary_table([behind]).splitlines()[2]
+    assert row.endswith("| NO: the rigs kept 0.950x of real time (< 0.98) |"), row
