@@ -4,12 +4,11 @@ strictly, writes the original payloads to rotating MCAP files (daq.recording), p
 Its own process so that a failure of daq never stops the recording and vice versa. Each recorded
 topic arrives in a Zenoh ring channel: Zenoh fills it without Python, so nothing the recorder does
 holds up a network thread or makes it wait for the GIL (a slow subscriber must never slow a producer:
-the data topics DROP under congestion by design, DESIGN.md). One writer thread, for every rig the
-process records, takes the samples off the rings, decodes them strictly and owns the MCAP files. It
-must keep up: a ring that overflows drops its oldest samples, which the sequence tracking counts as
-gaps (counters `gaps`, and `ambguard info` on the file). A write failure (full disk, unwritable
-folder) stops the recorder with exit status 3 and a message on stderr: silence would lose data
-unnoticed.
+the data topics DROP under congestion by design, DESIGN.md). One writer thread takes the samples off
+the rings, decodes them strictly and owns the MCAP file. It must keep up: a ring that overflows drops
+its oldest samples, which the sequence tracking counts as gaps (counters `gaps`, and `ambguard info` on
+the file). A write failure (full disk, unwritable folder) stops the recorder with exit status 3 and a
+message on stderr: silence would lose data unnoticed.
 """
 
 from __future__ import annotations
@@ -47,67 +46,22 @@ def recorded_subscriptions(rig_id: str) -> list[tuple[str, type]]:
     return subs
 
 
-class WriterLoop:
-    """The writer thread of one or more Recorders (every rig a recorder process records): each turn takes every
-    recorder's rings and queue in turn and ticks its files (`Recorder.turn`); it naps IDLE_S only when all of
-    them were empty. One thread for all: a recorder of N rigs wakes 100 times a second, not N x 100, and its
-    rigs' writers no longer take turns at the GIL among themselves (each wake-up is a GIL hand-over and a
-    context switch). The thread starts with the first recorder and ends when the last one is done."""
-
-    # The nap when every ring is empty. Each wake-up polls every ring: at 2 ms, three writers' polling cost
-    # more than the recording itself. 10 ms holds ~150 samples per ring at 15x real time (Recorder's
-    # RING_CAPACITY: 8192); a message's log time is when it is taken off its ring, so it lags its arrival by up
-    # to this nap.
-    IDLE_S = 0.010
-
-    def __init__(self, name: str = "record-writer"):
-        self.name = name
-        self._lock = threading.Lock()
-        self._members: list[Recorder] = []
-        self._thread: threading.Thread | None = None
-
-    def add(self, rec: Recorder) -> None:
-        with self._lock:
-            self._members.append(rec)
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
-                self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            with self._lock:
-                members = list(self._members)
-                if not members:
-                    self._thread = None  # the next add() starts a thread again
-                    return
-            n = 0
-            for rec in members:
-                k = rec.turn()
-                if k < 0:
-                    with self._lock:
-                        self._members.remove(rec)
-                    rec.done.set()
-                else:
-                    n += k
-            if not n:
-                t = time.monotonic()
-                time.sleep(self.IDLE_S)
-                for rec in members:
-                    rec.napped(time.monotonic() - t)
-
-
 class Recorder:
-    """Bus -> one ring channel per recorded topic -> a writer thread (a WriterLoop, its own unless one is
-    given) -> RotatingRecorder. Counters for Health. `q` takes (key, message type, payload, log time ns) handed
-    in besides the bus (tests, tools); `queue_overflows` counts what it refused when full."""
+    """Bus -> one ring channel per recorded topic -> writer thread -> RotatingRecorder. Counters for
+    Health. `q` takes (key, message type, payload, log time ns) handed in besides the bus (tests, tools);
+    `queue_overflows` counts what it refused when full."""
 
     RING_CAPACITY = 8192  # samples per topic: ~5 s of raw at 15x real time (daq's frames, truth alike)
     BATCH = 64            # samples taken off one ring before the next ring's turn
+    # The writer's nap when every ring is empty. Each wake-up polls every ring (a GIL hand-over and a context
+    # switch each time): at 2 ms, three writers' polling cost more than the recording itself. 10 ms holds ~150
+    # samples per ring at 15x real time (RING_CAPACITY: 8192); a message's log time is when it is taken off
+    # its ring, so it lags its arrival by up to this nap.
+    IDLE_S = 0.010
     DRAIN_LIMIT_S = 10.0  # on stop: what is still arriving after this long is not waited for
 
     def __init__(self, session: zenoh.Session, rig_id: str, writer: RotatingRecorder, *,
-                 queue_capacity: int = 20_000, events=None, ring_capacity: int = RING_CAPACITY,
-                 loop: WriterLoop | None = None):
+                 queue_capacity: int = 20_000, events=None, ring_capacity: int = RING_CAPACITY):
         self.session = session
         self.rig_id = rig_id
         self.writer = writer
@@ -128,22 +82,14 @@ class Recorder:
         self._subs = []
         self._rings: list[tuple] = []  # (ring handler, message type, key unless a wildcard)
         self._stop = threading.Event()
-        self._loop = loop or WriterLoop()
-        self._writing = False
-        self._drain_deadline: float | None = None
-        self.done = threading.Event()  # set by the writer loop: stopped and drained, or failed
+        self._thread = threading.Thread(target=self._run, name="record-writer", daemon=True)
 
     def start(self) -> None:
         for key, mt in recorded_subscriptions(self.rig_id):
             sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(self.ring_capacity))
             self._subs.append(sub)
             self._rings.append((sub.handler, mt, None if "*" in key else key))
-        self.start_writer()
-
-    def start_writer(self) -> None:
-        """Join the writer loop (start() does, after subscribing): from here on what arrives is recorded."""
-        self._writing = True
-        self._loop.add(self)
+        self._thread.start()
 
     def put(self, key: str, msg_type: type, payload: bytes, log_time_ns: int) -> None:
         """Hand in one payload besides the bus."""
@@ -174,31 +120,27 @@ class Recorder:
             n += 1
         return n
 
-    def turn(self) -> int:
-        """One turn of the writer loop: the rings and the queue taken (_take), the file ticked. How many samples
-        were recorded, or -1 once this recorder is done: stopped and drained (or DRAIN_LIMIT_S passed), or failed
-        (`error` says why)."""
+    def _run(self) -> None:
         try:
-            n = self._take()
-            if self._stop.is_set():  # stop(): until a turn finds nothing (or the producers go on)
-                if self._drain_deadline is None:
-                    self._drain_deadline = time.monotonic() + self.DRAIN_LIMIT_S
-                if not n or time.monotonic() >= self._drain_deadline:
-                    return -1
-            self.writer.tick()
-            return n
+            deadline = None
+            while True:
+                n = self._take()
+                if self._stop.is_set():  # stop(): until a turn finds nothing (or the producers go on)
+                    deadline = deadline or time.monotonic() + self.DRAIN_LIMIT_S
+                    if not n or time.monotonic() >= deadline:
+                        break
+                self.writer.tick()
+                if not n:
+                    t = time.monotonic()
+                    time.sleep(self.IDLE_S)
+                    self._idle_s += time.monotonic() - t
+                    self.counters["idle_ms"] = int(self._idle_s * 1000)
         except RecorderError as e:
             self.error = e
-            log.critical("recorder of %s stopped: %s", self.rig_id, e)
+            log.critical("recorder stopped: %s", e)
         except Exception as e:  # a bug must not end the recording silently with exit status 0
             self.error = RecorderError(f"writer failed: {e!r}")
-            log.critical("recorder of %s stopped: writer failed", self.rig_id, exc_info=True)
-        return -1
-
-    def napped(self, s: float) -> None:
-        """The writer loop slept `s` with every ring empty."""
-        self._idle_s += s
-        self.counters["idle_ms"] = int(self._idle_s * 1000)
+            log.critical("recorder stopped: writer failed", exc_info=True)
 
     def _record(self, key: str, mt: type, payload: bytes, t_ns: int) -> None:
         self.counters["received"] += 1
@@ -250,20 +192,20 @@ class Recorder:
 
     @property
     def alive(self) -> bool:
-        return self._writing and not self.done.is_set()
+        return self._thread.is_alive()
 
     def stop(self, reason: str = "stopped") -> None:
         """Drain the rings and the queue into the file, undeclare the inputs, finish the file (renamed
         to .mcap). A ring is emptied before it is undeclared: undeclaring drops what it holds."""
         self._stop.set()
-        if self._writing:
-            self.done.wait(30.0)
+        if self._thread.ident is not None:
+            self._thread.join(30.0)
         for s in self._subs:
             try:
                 s.undeclare()
             except zenoh.ZError:
                 pass
-        if self.alive:
+        if self._thread.is_alive():
             # Still draining: finishing the file from this thread would race the writer (the MCAP
             # writer is single-threaded). The file stays `.mcap.active`, salvageable by `recover`.
             self.error = RecorderError("writer still draining after 30 s; file left unfinished "
@@ -328,8 +270,7 @@ class RigFiles:
 class RigRecording:
     """One rig's recording: its Service (token, Health under its rig id), Recorder and file set."""
 
-    def __init__(self, session: zenoh.Session, rig_id: str, rig: Rig, args: argparse.Namespace,
-                 loop: WriterLoop | None = None):
+    def __init__(self, session: zenoh.Session, rig_id: str, rig: Rig, args: argparse.Namespace):
         embedded = Embedded(rig_id, rig.kind, rig_text(rig), Calibration.from_rig(rig).to_json())
         self.writer = RotatingRecorder(
             Path(args.out), embedded, rotate_bytes=int(args.rotate_mb * 2**20), rotate_s=args.rotate_s,
@@ -338,8 +279,7 @@ class RigRecording:
             max_age_s=None if args.retain_days is None else args.retain_days * 86400.0)
         self.rig_id = rig_id
         self.svc = Service(session, rig_id, SERVICE)
-        self.rec = Recorder(session, rig_id, self.writer, events=self.svc.publisher(keys.events(rig_id), pb.Event),
-                            loop=loop)
+        self.rec = Recorder(session, rig_id, self.writer, events=self.svc.publisher(keys.events(rig_id), pb.Event))
         self.svc.add_counter_source(lambda: dict(self.rec.counters), replace_subscribers=True)
 
     def start(self) -> None:
@@ -405,7 +345,6 @@ def run(args: argparse.Namespace) -> int:
                         seen.add(parts[1])
             discovery = session.declare_subscriber(DISCOVERY_KEY, on_health)
         recordings: dict[str, RigRecording] = {}
-        loop = WriterLoop()  # one writer thread for every rig recorded
         failed: str | None = None
         deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
         try:
@@ -424,7 +363,7 @@ def run(args: argparse.Namespace) -> int:
                     if found is None:
                         continue
                     try:
-                        r = RigRecording(session, rig_id, found, args, loop)
+                        r = RigRecording(session, rig_id, found, args)
                     except RecorderError as e:
                         failed = str(e)
                         break

@@ -165,60 +165,10 @@ def test_an_unexpected_writer_failure_is_an_error_not_a_silent_stop():
             raise AssertionError("close must not run after the writer failed")
 
     rec = Recorder(None, EMB.rig_id, BrokenWriter())
-    rec.start_writer()  # the writer alone: no subscriptions needed
+    rec._thread.start()  # the writer thread alone: no subscriptions needed
     raw, _ = synthetic.block(CAL, 0)
     msg = synthetic.raw_message(EMB.rig_id, 0, raw)
     rec.q.put((keys.raw(EMB.rig_id), pb.RawBlock, codec.encode(msg), 0))
     assert wait_for(lambda: not rec.alive, 10.0)
     rec.stop()
     assert isinstance(rec.error, recording.RecorderError) and "a bug in the writer" in str(rec.error)
-
-
-def test_one_writer_loop_records_every_rig_and_a_failing_rig_stops_alone(tmp_path):
-    """A recorder process of several rigs has one writer thread (WriterLoop) for all of them: each rig's
-    payloads land in that rig's own file, a rig whose writer fails is done with its error while the others go
-    on recording, and stopping one rig leaves the others' recording running."""
-    from daq.record_cli import Recorder, WriterLoop
-
-    class BrokenWriter:
-        current = None
-
-        def write(self, *a):
-            raise ValueError("a bug in the writer")
-
-        def tick(self):
-            pass
-
-        def close(self, reason):
-            raise AssertionError("close must not run after the writer failed")
-
-    loop = WriterLoop()
-    rigs = ("rig-a", "rig-b")
-    writers = {rid: RotatingRecorder(tmp_path / rid, Embedded(rid, "simulated", rig_text(RIG), CAL.to_json()),
-                                     flush_interval_s=0.2) for rid in rigs}
-    recs = {rid: Recorder(None, rid, writers[rid], loop=loop) for rid in rigs}
-    broken = Recorder(None, "rig-c", BrokenWriter(), loop=loop)
-    for rec in (*recs.values(), broken):
-        rec.start_writer()
-    raw, _ = synthetic.block(CAL, 0)
-
-    def hand_in(rid, seqs):
-        for seq in seqs:
-            recs[rid].put(keys.raw(rid), pb.RawBlock, codec.encode(synthetic.raw_message(rid, seq, raw)), seq)
-
-    broken.put(keys.raw("rig-c"), pb.RawBlock, codec.encode(synthetic.raw_message("rig-c", 0, raw)), 0)
-    hand_in("rig-a", range(40))
-    hand_in("rig-b", range(25))
-    assert wait_for(lambda: not broken.alive, 10.0)
-    assert "a bug in the writer" in str(broken.error)
-    assert wait_for(lambda: recs["rig-a"].counters["written"] == 40 and recs["rig-b"].counters["written"] == 25, 10.0)
-    recs["rig-a"].stop()  # rig-b's recording goes on after rig-a's is finished
-    hand_in("rig-b", range(25, 60))
-    assert wait_for(lambda: recs["rig-b"].counters["written"] == 60, 10.0)
-    assert recs["rig-b"].alive and not recs["rig-a"].alive
-    recs["rig-b"].stop()
-    broken.stop()
-    for rid, n in (("rig-a", 40), ("rig-b", 60)):
-        assert recs[rid].error is None
-        (done,) = writers[rid].finished
-        assert raw_sequences(done) == list(range(n))
