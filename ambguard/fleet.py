@@ -122,7 +122,9 @@ def fleet_topology_text(n: int, rigs_dir: str, *, pace: str = "1", speed_hz: flo
         services["view"] = {"command": "view", "rig_id": ids[0],
                             "args": ["--rig", f"${{rigs}}/{ids[0]}.yaml", "--save", f"${{out}}/view-{ids[0]}.rrd",
                                      "--decimate", "10"],
-                            "after": [f"rig-{ids[0].removeprefix('rig-')}"], "ready": {"token": "view"},
+                            "after": [f"rig-{ids[0].removeprefix('rig-')}"],
+                            # niced, it starts slowly while the rigs' services start on a loaded machine
+                            "ready": {"token": "view", "timeout_s": 300},
                             "identity": "view", "nice": VIEW_NICE}
     for spec in services.values():  # the services of one rig connect as that rig's identity
         if spec["identity"] in PER_RIG:
