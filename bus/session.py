@@ -44,8 +44,15 @@ def free_port() -> int:
 # milliseconds of data. A process that is not scheduled for longer (two cores shared by the rig, daq, the
 # recorder and the router) then drops what it publishes with congestion control DROP, or stalls a BLOCK
 # publisher. 16 batches (Zenoh's largest) ride out such a stall; memory is allocated as used (lazy).
+# Shared memory off: Zenoh's default puts every message above 3 kB (raw, truth, frames) into a 16 MB pool
+# of the publisher's that its subscribers on the same host read in place, each process confirming the
+# buffers it holds from a watchdog thread. A consumer that falls behind holds thousands of them in its rings,
+# and one not scheduled in time (a saturated machine: "Watchdog Confirmator: timer overrun") has them
+# reclaimed and rewritten under it: the recorder of a saturated 10-rig fleet read payloads that did not
+# parse and blocks from a minute before. Over TCP a payload is the subscriber's own copy.
 SESSION_DEFAULTS: dict[str, str] = {
     "transport/link/tx/queue/size/data": "16",
+    "transport/shared_memory/enabled": "false",
 }
 
 
