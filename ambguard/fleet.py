@@ -73,6 +73,10 @@ _RIG_ID_LINE = re.compile(r"^rig_id:[ \t]*\S.*$", re.M)
 VIEW_NICE = 10
 # At --pace 1 the rigs' mean data rate (simulated over wall seconds) must be at least this for N to hold.
 MIN_DATA_RATE = 0.98
+# A rig's recording at 1x (raw, truth, frames, status, health, zstd): 432 MB per rig in 10 minutes of
+# `ambguard fleet soak --rigs 10` (0.72 MB/s); the disk must hold DISK_MARGIN times what a soak records.
+RECORD_BYTES_PER_RIG_S = 0.72e6
+DISK_MARGIN = 1.2
 CERTS = "certs"  # with --acl: the fleet's certificates and usrpwd files, below the output folder
 
 
@@ -609,6 +613,26 @@ def soak(ns: list[int], minutes: float, out: Path, *, pace: str = "1", view: boo
 # -- CLI ------------------------------------------------------------------------------------------------------------
 
 
+def recording_bytes(ns: list[int], minutes: float) -> int:
+    """What the soak's recordings take on disk at most (every N run, at 1x): RECORD_BYTES_PER_RIG_S per rig."""
+    return int(sum(ns) * minutes * 60 * RECORD_BYTES_PER_RIG_S)
+
+
+def disk_problem(out: Path, ns: list[int], minutes: float) -> str | None:
+    """Why the soak cannot start for lack of disk, or None: a recorder that fills the disk stops (exit 3), and the
+    soak with it, after minutes of running."""
+    import shutil
+
+    need = recording_bytes(ns, minutes)
+    where = out if out.exists() else next((p for p in out.resolve().parents if p.exists()), Path("/"))
+    free = shutil.disk_usage(where).free
+    if free < need * DISK_MARGIN:
+        return (f"its recordings need about {need / 1e9:.1f} GB ({sum(ns)} rig runs of {minutes:g} min at "
+                f"{RECORD_BYTES_PER_RIG_S / 1e6:.2f} MB/s per rig), {DISK_MARGIN:g}x that free; {where} has "
+                f"{free / 1e9:.1f} GB free: free some, or choose another -o")
+    return None
+
+
 def _rig_list(text: str) -> list[int]:
     try:
         ns = [int(x) for x in re.split(r"[,\s]+", text.strip()) if x]
@@ -663,6 +687,10 @@ def run(args: argparse.Namespace) -> int:
         if args.block_samples is not None and not 1 <= args.block_samples <= MAX_BLOCK_SAMPLES:
             print(f"ambguard fleet soak: --block-samples must be 1..{MAX_BLOCK_SAMPLES}, got {args.block_samples}",
                   file=sys.stderr)
+            return 2
+        problem = disk_problem(out, args.rigs, args.minutes)
+        if problem:
+            print(f"ambguard fleet soak: {problem}", file=sys.stderr)
             return 2
         results = soak(args.rigs, args.minutes, out, pace=args.pace, view=not args.no_view, base_rig=args.rig,
                        keep_going=args.keep_going, block_samples=args.block_samples, acl=args.acl,

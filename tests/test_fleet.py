@@ -17,6 +17,7 @@ import zenoh
 from helpers import Inbox, wait_for
 
 from ambguard import fleet
+from ambguard.cli import main
 from ambguard.topology import DEFAULT_SERVICE_ARGS, parse_topology
 from bus import ambguard_pb2 as pb
 from bus import keys
@@ -279,3 +280,18 @@ def test_a_fleet_whose_rigs_fell_behind_real_time_does_not_hold():
     assert fleet.MIN_DATA_RATE > 0.95
     row = fleet.summary_table([behind]).splitlines()[2]
     assert row.endswith("| NO: the rigs kept 0.950x of real time (< 0.98) |"), row
+
+
+def test_a_soak_that_would_fill_the_disk_is_refused_before_it_starts(tmp_path):
+    """A recorder that fills the disk stops with exit status 3 minutes into a soak: the soak checks first, from
+    the disk the output folder is on (shutil.disk_usage), at RECORD_BYTES_PER_RIG_S per rig."""
+    import shutil
+
+    free = shutil.disk_usage(tmp_path).free
+    assert fleet.recording_bytes([1, 2], 10) == int(3 * 600 * fleet.RECORD_BYTES_PER_RIG_S)
+    assert fleet.disk_problem(tmp_path / "soak", [1], 1) is None  # 43 MB: any test machine has that
+    too_long = math.ceil(free / (fleet.RECORD_BYTES_PER_RIG_S * 60)) + 1  # minutes of one rig that outgrow it
+    problem = fleet.disk_problem(tmp_path / "soak", [1], too_long)
+    assert problem and "GB free" in problem and "another -o" in problem
+    assert main(["fleet", "soak", "--rigs", "1", "--minutes", str(too_long), "-o", str(tmp_path / "soak")]) == 2
+    assert not (tmp_path / "soak").exists()
