@@ -37,7 +37,6 @@ from ambguard.router import (
     IDENTITIES,
     ROUTER,
     SCOUTING_OFF,
-    SHM_OFF,
     fleet_identities,
     parse_rigs,
     topology_identities,
@@ -163,8 +162,7 @@ def make_certs(directory: str | Path, *, identities=IDENTITIES, router_names=(),
     for ident, pw in passwords.items():
         p = d / f"{ident}-usrpwd.json5"
         conf = {"mode": "client", "connect": {"endpoints": [f"tcp/127.0.0.1:{DEFAULT_PORT}"]}, "listen": {"endpoints": []},
-                "scouting": SCOUTING_OFF, "transport": {"auth": {"usrpwd": {"user": ident, "password": pw}},
-                                                         "shared_memory": SHM_OFF}}
+                "scouting": SCOUTING_OFF, "transport": {"auth": {"usrpwd": {"user": ident, "password": pw}}}}
         text = (f"// The `{ident}` identity as a usrpwd client of the router without TLS (router-usrpwd.json5: the "
                 "committed one,\n// or a fleet's from `ambguard router generate --rigs`; tcp, loopback only),\n"
                 "// made by `ambguard certs` with its password: keep it 0600.\n" + json.dumps(conf, indent=2) + "\n")

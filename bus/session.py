@@ -44,16 +44,19 @@ def free_port() -> int:
 # milliseconds of data. A process that is not scheduled for longer (two cores shared by the rig, daq, the
 # recorder and the router) then drops what it publishes with congestion control DROP, or stalls a BLOCK
 # publisher. 16 batches (Zenoh's largest) ride out such a stall; memory is allocated as used (lazy).
-# Shared memory off: Zenoh's default puts every message above 3 kB (raw, truth, frames) into a 16 MB pool
-# of the publisher's that its subscribers on the same host read in place, each process confirming the
-# buffers it holds from a watchdog thread. A consumer that falls behind holds thousands of them in its rings,
-# and one not scheduled in time (a saturated machine: "Watchdog Confirmator: timer overrun") has them
-# reclaimed and rewritten under it: the recorder of a saturated 10-rig fleet read payloads that did not
-# parse and blocks from a minute before. Over TCP a payload is the subscriber's own copy.
 SESSION_DEFAULTS: dict[str, str] = {
     "transport/link/tx/queue/size/data": "16",
-    "transport/shared_memory/enabled": "false",
 }
+
+# The session overrides of a consumer that holds samples in deep rings and may fall behind (the recorder, the
+# view): shared memory off. Zenoh's default puts every message above 3 kB (raw, truth, frames) into a 16 MB
+# pool of the publisher's that subscribers on the same host read in place, each process confirming the buffers
+# it holds from a watchdog thread. A consumer that falls behind holds thousands of them, and one not scheduled
+# in time (a saturated machine: "Watchdog Confirmator: timer overrun") has them reclaimed and rewritten under
+# it: the recorder of a saturated 10-rig fleet read payloads that did not parse and blocks from a minute
+# before. Without shared memory its link carries the payloads, each the subscriber's own copy. Given before
+# the command line's --zenoh-cfg, which may say otherwise.
+HOLDING_CONSUMER_OVERRIDES = ("transport/shared_memory/enabled:false",)
 
 
 # Zenoh's thread pools (its tokio runtimes), for every process that opens a session through this module: one
@@ -218,9 +221,12 @@ def init_zenoh_log(default_level: str = ZENOH_LOG_DEFAULT) -> None:
         _zenoh_log_ready = True
 
 
-def session_from_args(args: argparse.Namespace) -> zenoh.Session:
+def session_from_args(args: argparse.Namespace, *, holds_samples: bool = False) -> zenoh.Session:
+    """The session of a service's command line; `holds_samples`: a consumer that keeps samples in deep rings and
+    may fall behind (HOLDING_CONSUMER_OVERRIDES)."""
     init_zenoh_log()
-    return open_session(getattr(args, "zenoh_config", None), getattr(args, "zenoh_cfg", []) or [])
+    pre = list(HOLDING_CONSUMER_OVERRIDES) if holds_samples else []
+    return open_session(getattr(args, "zenoh_config", None), pre + (getattr(args, "zenoh_cfg", []) or []))
 
 
 def loopback_sessions(n: int = 2) -> list[zenoh.Session]:

@@ -330,7 +330,7 @@ def run(args: argparse.Namespace) -> int:
     single = ids is None or len(ids) == 1
     wanted = [rig.rig_id] if ids is None else ids  # [] = every rig on the bus
     rig_dir = Path(args.rig_dir) if args.rig_dir else None
-    with session_from_args(args) as session:
+    with session_from_args(args, holds_samples=True) as session:
         files = RigFiles(session, rig, rig_dir, single_id=wanted[0] if single else None)
         stop = threading.Event()
         stop_on_signals(stop, name="stop:record")

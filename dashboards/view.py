@@ -324,7 +324,7 @@ def run(args: argparse.Namespace) -> int:
         out = RerunOut(rec, max_rows=10**9)  # LiveView flushes on its own period
         out.static(dlog.static_items(layout, speed_max_hz=rig.speed.max_hz))
         view = LiveView(layout, out, decimate=decimate, flush_s=args.flush_s)
-        with session_from_args(args) as session:
+        with session_from_args(args, holds_samples=True) as session:
             svc = Service(session, rig_id, SERVICE)
             svc.install_signal_handlers()
             svc.add_counter_source(view.counters)

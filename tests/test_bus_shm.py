@@ -1,8 +1,9 @@
-"""A subscriber that falls behind still reads what was published: with the session defaults a payload is the
-subscriber's own copy. Zenoh's shared-memory default would hand a same-host subscriber buffers of the
-publisher's pool to read in place, reclaimed when its process does not confirm them in time; here the
-subscriber's process is stopped (SIGSTOP) while 6,000 blocks go out, more than that pool's 16 MB, and every
-payload it then takes off its ring must be intact and in order."""
+"""A subscriber that falls behind still reads what was published: in a session with the overrides the recorder
+and the view open theirs with (bus.session.HOLDING_CONSUMER_OVERRIDES) a payload is the subscriber's own
+copy. Zenoh's shared-memory default would hand a same-host subscriber buffers of the publisher's pool to
+read in place, reclaimed when its process does not confirm them in time; here the subscriber's process is
+stopped (SIGSTOP) while 6,000 blocks go out, more than that pool's 16 MB, and every payload it then takes
+off its ring must be intact and in order."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import zenoh
 
-from bus.session import SESSION_DEFAULTS, free_port, loopback_config
+from bus.session import HOLDING_CONSUMER_OVERRIDES, free_port, loopback_config, make_config
 
 REPO = Path(__file__).resolve().parents[1]
 KEY = "shm-check/raw"
@@ -28,8 +29,8 @@ STOPPED_BLOCKS = 6000  # 35 MB while the subscriber is stopped: twice Zenoh's 16
 CONSUMER = textwrap.dedent(f"""
     import hashlib, json, sys
     import zenoh
-    from bus.session import loopback_config
-    s = zenoh.open(loopback_config(None, [int(sys.argv[1])]))
+    from bus.session import HOLDING_CONSUMER_OVERRIDES, make_config
+    s = zenoh.open(make_config(None, [*HOLDING_CONSUMER_OVERRIDES, f'connect/endpoints:["tcp/127.0.0.1:{{sys.argv[1]}}"]']))
     sub = s.declare_subscriber({KEY!r}, zenoh.handlers.RingChannel(20000))
     print("ready", flush=True)
     sys.stdin.readline()
@@ -58,9 +59,11 @@ def payload(seq: int) -> bytes:
     return head + hashlib.sha256(head).digest() + bytes([seq % 251]) * (BLOCK_BYTES - 40)
 
 
-def test_the_session_defaults_turn_shared_memory_off():
-    assert SESSION_DEFAULTS["transport/shared_memory/enabled"] == "false"
-    assert json.loads(loopback_config().get_json("transport/shared_memory/enabled")) is False
+def test_a_holding_consumer_has_shared_memory_off_unless_its_command_line_says_otherwise():
+    conf = make_config(None, list(HOLDING_CONSUMER_OVERRIDES))
+    assert json.loads(conf.get_json("transport/shared_memory/enabled")) is False
+    later = make_config(None, [*HOLDING_CONSUMER_OVERRIDES, "transport/shared_memory/enabled:true"])
+    assert json.loads(later.get_json("transport/shared_memory/enabled")) is True
 
 
 def test_a_stopped_subscriber_reads_every_payload_intact_and_in_order(tmp_path):
