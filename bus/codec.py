@@ -81,7 +81,7 @@ MAX_PAYLOAD_BYTES: dict[type[Message], int] = {
     pb.Health: 65_536,
 }
 
-_BLOCK_TYPES = (pb.RawBlock, pb.FrameBlock, pb.TruthBlock)
+BLOCK_TYPES = (pb.RawBlock, pb.FrameBlock, pb.TruthBlock)  # the sample block types (decode_block, encode_block)
 _FLOATING = (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT)
 
 M = TypeVar("M", bound=Message)
@@ -321,7 +321,7 @@ def _layout_checked(t: type[Message]) -> bool:
     return known and offset > 0 and np.frombuffer(wire, _F32_LE, 80, offset).tolist() == list(msg.data)
 
 
-_FAST_VIEW: dict[type[Message], bool] = {t: _layout_checked(t) for t in _BLOCK_TYPES}
+_FAST_VIEW: dict[type[Message], bool] = {t: _layout_checked(t) for t in BLOCK_TYPES}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -518,7 +518,7 @@ def _check_plan(msg: Message, plan: _Plan, path: str) -> None:
 
 
 # The generic checks of a block (its data aside) as planned; what _check_block_generic does by hand.
-_BLOCK_PLANS: dict[type[Message], _Plan] = {t: _plan(t.DESCRIPTOR, frozenset({"data"})) for t in _BLOCK_TYPES}
+_BLOCK_PLANS: dict[type[Message], _Plan] = {t: _plan(t.DESCRIPTOR, frozenset({"data"})) for t in BLOCK_TYPES}
 _SIMPLE_BLOCK_PLAN = _Plan((("header", "message", False, _Plan((("source_time_s", "float", False, None),))),
                             ("sample_rate_hz", "float", False, None)))
 _BLOCK_PLANS_SIMPLE = all(p == _SIMPLE_BLOCK_PLAN for p in _BLOCK_PLANS.values())
@@ -947,8 +947,8 @@ def _scan_checked(t: type[Message]) -> bool:
     return True
 
 
-_FAST_SCAN: dict[type[Message], bool] = {t: _scan_checked(t) for t in _BLOCK_TYPES}
-_FAST_LIMIT: dict[type[Message], int] = {t: MAX_PAYLOAD_BYTES[t] for t in _BLOCK_TYPES if _FAST_SCAN[t]}
+_FAST_SCAN: dict[type[Message], bool] = {t: _scan_checked(t) for t in BLOCK_TYPES}
+_FAST_LIMIT: dict[type[Message], int] = {t: MAX_PAYLOAD_BYTES[t] for t in BLOCK_TYPES if _FAST_SCAN[t]}
 _LISTS, _LIST_SIZES, _LAST_LIST, _LAST_MID, _RAW_STREAM = {}, (), {}, {}, None  # forget the check's lists
 
 

@@ -18,10 +18,8 @@ from typing import Generic, TypeVar
 import zenoh
 from google.protobuf.message import Message
 
-from bus import ambguard_pb2 as pb
 from bus import codec
 
-BLOCK_TYPES = (pb.RawBlock, pb.FrameBlock, pb.TruthBlock)  # what `blocks=True` reads (codec.decode_block)
 M = TypeVar("M", bound=Message)
 
 log = logging.getLogger("bus.subscriber")
@@ -166,7 +164,7 @@ class Subscriber(Generic[M]):
         worker: bool = True,
         blocks: bool = False,
     ):
-        if blocks and msg_type not in BLOCK_TYPES:
+        if blocks and msg_type not in codec.BLOCK_TYPES:
             raise TypeError(f"{key}: blocks=True is for sample block types, not {msg_type.__name__}")
         self.key = key
         self.blocks = blocks

@@ -23,7 +23,7 @@ from bus import ambguard_pb2 as pb
 from bus import codec
 from daq import recording
 
-BLOCK_TYPES = (pb.RawBlock, pb.FrameBlock, pb.TruthBlock)
+BLOCK_TYPES = codec.BLOCK_TYPES
 SAMPLED_TYPES = (pb.FrameBlock, pb.TruthBlock)  # blocks on the rig clock that place log-time-only messages in a span
 
 
